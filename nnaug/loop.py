@@ -1,0 +1,255 @@
+"""The augmented loop of Fig. 1: the blocks composed into one sampled system and stepped.
+
+Every linear block is sampled on its own (plant: RK4 or ZOH with its inputs held; controller,
+model, compensator, nominal loop: exact ZOH), and python-control's ``interconnect`` folds them
+and their interconnection into one sampled system per schedule mode with the two nonlinear
+signals, the approximator output ``nu_ad`` and the friction torque ``f``, left as inputs. One
+step is then one matrix product for everything linear, plus the approximator, the friction law,
+the SPR filter and the update law.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import control as ct
+import numpy as np
+import torch
+from torch import nn
+
+from nnaug.approximators import Approximator
+from nnaug.features import DelayedIO
+from nnaug.linear import ColumnFilter, discretise, nominal_loop, relative_degree
+from nnaug.plant import TorsionalPendulum, residual_velocity
+from nnaug.update_laws import SigmaModification
+
+#: inputs of the fused system: the two nonlinear signals, then the exogenous ones
+INPUTS = ("nu_ad", "f", "y_c", "V_d", "unit")
+#: recorded outputs of the fused system, besides the model state ``x_m[i]``
+OUTPUTS = ("y", "y_m", "u_prev", "y_ad", "nu_dc", "u_lc", "ytilde", "y_nom", "one")
+
+
+
+def _static(D, inputs, outputs, name, dt) -> ct.StateSpace:
+    D = np.atleast_2d(np.asarray(D, dtype=float))
+    return ct.ss(np.zeros((0, 0)), np.zeros((0, D.shape[1])), np.zeros((D.shape[0], 0)), D, dt,
+                 inputs=list(inputs), outputs=list(outputs), name=name)
+
+
+@dataclass
+class Trajectory:
+    """Recorded signals, each (B, T) (SI units); ``status`` per member."""
+
+    signals: dict[str, np.ndarray]
+    status: list[str]
+    t_diverged: list[float | None]
+
+
+class AugmentedLoop(nn.Module):
+    r"""Linear controller augmented with an adaptive element (Fig. 1).
+
+    .. math::
+        u = u_{lc} + D_r^{-1}(\nu_{dc} - \nu_{ad}), \qquad \nu_{ad} = \hat W^T\phi(\eta)
+
+    Parameters
+    ----------
+    plant : TorsionalPendulum
+        True plant (53).
+    model : control.StateSpace
+        Continuous plant model (5), outputs ``y_m`` and ``x_m[i]``, input ``u_m``.
+    controller : control.StateSpace
+        Continuous linear controller (7), input ``e``, output ``u_lc``.
+    compensator : list of control.StateSpace
+        Error compensator (15), input ``ytilde``, outputs ``nu_dc`` and ``y_ad``.
+    spr : control.StateSpace
+        SPR filter :math:`T^{-1}(s)` (29).
+    features : DelayedIO
+        Feature builder (18).
+    approximator : Approximator
+        :math:`\phi(\eta)` and :math:`\nu_{ad}` (19).
+    update_law : SigmaModification
+        Weight update (31).
+    dt : float
+        Sample time (s).
+    realign : bool
+        When the adaptive element switches on, set the model state to the measured output at
+        rest (:math:`x_m = [y, 0]`) and the compensator and filter states to zero, so that it
+        starts from :math:`\tilde y = 0`. While it is off, the model runs driven by
+        :math:`u_{lc}` and the weights are frozen.
+    """
+
+    def __init__(self, plant: TorsionalPendulum, model: ct.StateSpace, controller: ct.StateSpace,
+                 compensator: list[ct.StateSpace], spr: ct.StateSpace, features: DelayedIO,
+                 approximator: Approximator, update_law: SigmaModification, dt: float, realign: bool = True):
+        super().__init__()
+        self.plant, self.features, self.approximator, self.update_law = plant, features, approximator, update_law
+        self.dt, self.realign = float(dt), bool(realign)
+        self.r, self.D_r = relative_degree(model)
+        self.spr = ColumnFilter(discretise(spr, dt))
+        blocks = [plant.discrete(dt), discretise(controller, dt), discretise(model, dt),
+                  *[discretise(c, dt) for c in compensator], discretise(nominal_loop(model, controller), dt)]
+        fused = {(lc, ad): self._fuse(blocks, lc, ad) for lc in (0, 1) for ad in (0, 1)}
+        sys = fused[1, 1]
+        self.n_x, self.outputs = sys.nstates, list(sys.output_labels)
+        i_om = plant.omega_index
+        if sys.state_labels[i_om] != f"plant_x[{i_om}]":
+            raise AssertionError("the plant's states must lead the fused state")
+        # row of the history: [x(k+1) | v(k+1) | outputs(k)], v the friction-free velocity of disk 3
+        self.columns = {name: self.n_x + 1 + i for i, name in enumerate(self.outputs)}
+        self.columns["u"] = self._state_slice(sys, "delay").start  # u(k) is the delay's next state
+        self.width = self.n_x + 1 + len(self.outputs)
+        # friction: x+ = x_free + f b_f with f = k (v - v_res); the term k v b_f (full stick) is
+        # linear and folded into the matrices as x_free P, leaving -k v_res b_f per step
+        g = float(sys.B[i_om, 1])
+        self.v_c, self.v_s = plant.coulomb * g, plant.stiction * g
+        P = np.eye(self.n_x)
+        if plant.has_friction:
+            P[i_om] -= sys.B[:, 1] / g
+        for (lc, ad), s in fused.items():
+            stuck = lambda Bt: np.hstack([Bt @ P, Bt[:, i_om:i_om + 1]])  # noqa: E731
+            self.register_buffer(f"M{lc}{ad}", torch.as_tensor(np.hstack([stuck(s.A.T), s.C.T])))
+            self.register_buffer(f"E{lc}{ad}", torch.as_tensor(np.hstack([stuck(s.B[:, 2:].T), s.D[:, 2:].T])))
+        self.register_buffer("b_nu", torch.as_tensor(stuck(sys.B[:, :1].T)))
+        self.register_buffer("b_res", torch.as_tensor(sys.B[:, 1:2].T / g))
+        self.register_buffer("R", torch.as_tensor(self._realignment(sys, blocks[0])))
+        self.features_block = slice(self.n_x + 1, self.n_x + 1 + len(features.signals))
+
+    def _fuse(self, blocks, lc: int, ad: int) -> ct.StateSpace:
+        """The sampled loop in schedule mode (linear controller on?, adaptive element on?)."""
+        dt = self.dt
+        plant, lead, model, *rest = blocks
+        if not lc:  # frozen state, zero output
+            lead = ct.ss(lead.A, 0 * lead.B, 0 * lead.C, 0 * lead.D, dt, inputs=lead.input_labels,
+                         outputs=lead.output_labels, name=lead.name)
+        x_m = [n for n in model.output_labels if n.startswith("x_m")]
+        syslist = [
+            plant, lead, model, *rest,
+            ct.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]], dt, inputs=["u"], outputs=["u_prev"], name="delay"),
+            _static([[1.0, -1.0]], ["y_c", "y"], ["e"], "error", dt),
+            _static([[1.0, -1.0]], ["y_m", "y"], ["ytilde"], "model_error", dt),
+            _static([[1.0, ad / self.D_r, -ad / self.D_r]], ["u_lc", "nu_dc", "nu_ad"], ["u"], "control", dt),
+            _static([[1.0]], ["u"], ["delta"], "actuator", dt),
+            _static([[1.0]], ["u_lc"], ["u_m"], "model_input", dt),
+            _static([[1.0]], ["unit"], ["one"], "bias", dt),
+        ]
+        first = self.features.signals  # handed to the features as one block
+        outputs = first + [n for n in (*OUTPUTS, *x_m) if n not in first]
+        sys = ct.interconnect(syslist, inplist=list(INPUTS), outlist=outputs, inputs=list(INPUTS),
+                              outputs=outputs, dt=dt, check_unused=False)
+        nonlinear = sys.D[:, :2]
+        if np.any(nonlinear != 0):
+            raise AssertionError("recorded outputs must not feed through from nu_ad or f")
+        return sys
+
+    @staticmethod
+    def _state_slice(sys: ct.StateSpace, block: str) -> slice:
+        idx = [i for i, name in enumerate(sys.state_labels) if name.startswith(block + "_")]
+        return slice(idx[0], idx[-1] + 1)
+
+    def _realignment(self, sys: ct.StateSpace, plant: ct.StateSpace) -> np.ndarray:
+        """``R`` with ``x <- x R^T`` putting the model at ``[y, 0]`` and the compensator at rest."""
+        R = np.eye(sys.nstates)
+        m = self._state_slice(sys, "model")
+        R[m] = 0.0
+        R[m.start, :plant.nstates] = plant.C[0]
+        for name in ("comp_dc", "comp_ad"):
+            R[self._state_slice(sys, name)] = 0.0
+        return R
+
+    @torch.inference_mode()
+    def run(self, t: torch.Tensor, y_c: torch.Tensor, V_d: torch.Tensor, linear_on: torch.Tensor,
+            adaptive_on: torch.Tensor, batch: int = 1, record_every: int = 1, progress=None) -> Trajectory:
+        """Simulate the loop over the grid ``t`` (T,) with the exogenous signals given on it.
+
+        ``linear_on`` and ``adaptive_on`` (T,) are the schedule. Returns every ``record_every``-th
+        sample of each signal as (B, T_rec) numpy arrays. Members whose state stops being finite
+        are reported as diverged; the run stops early when all have.
+        """
+        dtype, device = self.b_nu.dtype, self.b_nu.device
+        T, L, n_w = len(t), 1, self.approximator.n_basis
+        # chunk of steps between bookkeeping; its weight history stays under ~32 MB
+        C = max(1, min(1000, 2**22 // (batch * n_w)) // record_every) * record_every
+        ext = torch.stack([y_c, V_d, torch.ones_like(t)], 1).to(dtype=dtype, device=device)
+        mode = (linear_on.long() * 2 + adaptive_on.long()).tolist()
+        E = torch.empty(T, self.width, dtype=dtype, device=device)
+        M = {}
+        for lc in (0, 1):
+            for ad in (0, 1):
+                mask = torch.tensor([m == 2 * lc + ad for m in mode], device=device)
+                E[mask] = ext[mask] @ getattr(self, f"E{lc}{ad}")
+                M[2 * lc + ad] = getattr(self, f"M{lc}{ad}")
+        E = E.unbind(0)
+
+        H = torch.zeros(L + C, batch, self.width, dtype=dtype, device=device)
+        rows = H.unbind(0)
+        n_x, i_v, i_yad = self.n_x, self.n_x, self.columns["y_ad"]
+        X = [row[:, :n_x] for row in rows]
+        Xv = [row[:, :n_x + 1] for row in rows]
+        v = [row[:, i_v:i_v + 1] for row in rows]
+        y_ad = [row[:, i_yad:i_yad + 1] for row in rows]
+        sample = [row[:, self.features_block] for row in rows]
+        delay_line = self.features.delay_line(self.dt, batch, dtype, device)
+        W_hist = torch.zeros(C + 1, batch, n_w, dtype=dtype, device=device)
+        W, w_slot = W_hist[C], [C] * C
+        zf = self.spr.initial(batch, n_w, dtype, device)
+        a, neg_c = self.update_law.coefficients(self.dt, dtype, device)
+        friction, v_c, v_s = self.plant.has_friction, self.v_c, self.v_s
+
+        n_rec = -(-T // record_every)
+        cols = torch.tensor([*range(n_x + 1, self.width), self.columns["u"]], device=device)
+        rec = torch.empty(n_rec, batch, len(cols), dtype=dtype, device=device)
+        w_norm = torch.empty(n_rec, batch, dtype=dtype, device=device)
+        finite = torch.ones(batch, dtype=torch.bool, device=device)
+        t_div: list[float | None] = [None] * batch
+
+        approximator, law, spr = self.approximator.forward, self.update_law.step, self.spr
+        b_nu, b_res, R = self.b_nu, self.b_res, self.R
+        k0, p = 0, L
+        for k in range(T):
+            m = mode[k]
+            ad = m & 1
+            if ad and self.realign and k > 0 and not mode[k - 1] & 1:
+                X[p - 1].copy_(X[p - 1] @ R.T)
+                zf.zero_()
+            torch.addmm(E[k], X[p - 1], M[m], out=rows[p])
+            delay_line.push(k, sample[p])
+            if ad:
+                nu_ad, phi = approximator(delay_line.eta(k), W)
+                Xv[p].addmm_(nu_ad, b_nu)
+            if friction:
+                X[p].addmm_(residual_velocity(v[p], v_c, v_s), b_res)
+            if ad:
+                j = p - L
+                W = law(W, y_ad[p], spr.output(zf), a, neg_c, out=W_hist[j])
+                zf = spr.step(zf, phi)
+                w_slot[j] = j
+            p += 1
+            if p == L + C or k == T - 1:
+                n = p - L
+                r0, r1 = k0 // record_every, (k0 + n - 1) // record_every + 1
+                rec[r0:r1] = H[L:p:record_every].index_select(2, cols)
+                w_norm[r0:r1] = torch.linalg.vector_norm(W_hist[w_slot[:n:record_every]], dim=2)
+                W_hist[C].copy_(W)
+                W, w_slot = W_hist[C], [C] * C
+                bad = ~torch.isfinite(H[L:p]).all(2)
+                if bad.any():
+                    for b in (bad.any(0) & finite).nonzero().flatten().tolist():
+                        t_div[b] = float(t[k0 + int(bad[:, b].nonzero()[0])])
+                    finite &= ~bad.any(0)
+                    if not finite.any():
+                        T = k + 1
+                        break
+                H[:L] = H[p - L:p].clone()
+                k0, p = k + 1, L
+                if progress is not None:
+                    progress(k + 1, T)
+        n_done = -(-T // record_every)
+        sig = {name: rec[:n_done, :, i].T.cpu().numpy() for i, name in enumerate([*self.outputs, "u"])}
+        sig["w_norm"] = w_norm[:n_done].T.cpu().numpy()
+        sig["t"] = t[:T:record_every].cpu().numpy()
+        sig["y_c"] = y_c[:T:record_every].cpu().numpy()
+        on = adaptive_on[:T:record_every].cpu().numpy()
+        sig["nu_ad"] = np.where(on, sig["nu_dc"] - self.D_r * (sig["u"] - sig["u_lc"]), 0.0)
+        sig["delta"] = sig["u"].copy()
+        sig["u_h"] = np.zeros_like(sig["u"])
+        return Trajectory(sig, ["ok" if f else "diverged" for f in finite.tolist()], t_div)

@@ -1,0 +1,37 @@
+"""What a run writes in its directory: trajectory.npz, metrics.json, tb/ and plots/."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+#: signals written to trajectory.npz and logged to TensorBoard
+SIGNALS = ("t", "y", "y_m", "y_c", "y_nom", "u", "delta", "u_h", "w_norm", "ytilde", "y_ad", "nu_ad", "nu_dc",
+           "u_lc")
+
+
+def _atomic(path: Path, write) -> None:
+    """Write through a temporary file in the same folder, then rename over ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+def save_trajectory(path: Path, signals: dict[str, np.ndarray]) -> None:
+    """``trajectory.npz``: each signal (T,) for one member, (B, T) for a batch; ``t`` is (T,)."""
+    arrays = {k: (v[0] if v.ndim == 2 and v.shape[0] == 1 else v) for k, v in signals.items() if k in SIGNALS}
+    _atomic(path, lambda f: np.savez(f, **arrays))
+
+
+def save_json(path: Path, data: dict) -> None:
+    _atomic(path, lambda f: f.write(json.dumps(data, indent=2, allow_nan=True).encode()))

@@ -1,0 +1,64 @@
+"""Command and disturbance generators, evaluated once over the whole time grid."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+
+class Constant(nn.Module):
+    """A constant signal."""
+
+    def __init__(self, value: float = 0.0):
+        super().__init__()
+        self.value = float(value)
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        return torch.full_like(t, self.value)
+
+
+class SquareWave(nn.Module):
+    """``before`` until ``start``, then ``high`` for the first half of each ``period`` and ``low`` for the second."""
+
+    def __init__(self, high: float, low: float = 0.0, period: float = 10.0, start: float = 0.0, before: float = 0.0):
+        super().__init__()
+        self.high, self.low, self.period = float(high), float(low), float(period)
+        self.start, self.before = float(start), float(before)
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        phase = torch.remainder(t - self.start, self.period) < self.period / 2
+        wave = torch.where(phase, self.high, self.low).to(t.dtype)
+        return torch.where(t < self.start, self.before, wave).to(t.dtype)
+
+
+class SumOfSines(nn.Module):
+    r""":math:`a \sum_i \sin(\omega_i t)` (eq. 60)."""
+
+    def __init__(self, amplitude: float, frequencies: Sequence[float]):
+        super().__init__()
+        self.amplitude = float(amplitude)
+        self.frequencies = [float(w) for w in frequencies]
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        w = torch.tensor(self.frequencies, dtype=t.dtype)
+        return self.amplitude * torch.sin(t[:, None] * w).sum(1)
+
+
+class Piecewise(nn.Module):
+    """``signals[i]`` on ``[breaks[i-1], breaks[i])``; the last one runs to the end."""
+
+    def __init__(self, signals: Sequence[nn.Module], breaks: Sequence[float]):
+        super().__init__()
+        if len(breaks) != len(signals) - 1:
+            raise ValueError(f"Piecewise: {len(signals)} signals need {len(signals) - 1} breaks, got {len(breaks)}")
+        self.signals = nn.ModuleList(signals)
+        self.breaks = [float(b) for b in breaks]
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        piece = torch.bucketize(t, torch.tensor(self.breaks, dtype=t.dtype), right=True)
+        out = torch.zeros_like(t)
+        for i, signal in enumerate(self.signals):
+            out = torch.where(piece == i, signal(t), out)
+        return out
