@@ -1,6 +1,5 @@
 """Approximators of the modelling error, eqs. (17), (19) and (59)."""
 
-from __future__ import annotations
 
 import abc
 
@@ -22,9 +21,9 @@ class Approximator(nn.Module, abc.ABC):
         """Basis functions ``phi`` (B, n_basis) of the features ``eta`` (B, n_eta)."""
 
     def forward(self, eta: torch.Tensor, W: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Return ``(nu_ad, phi)``, ``nu_ad`` (B, 1)."""
+        """Return ``(nu_ad, phi)``, ``nu_ad`` (B,)."""
         phi = self.basis(eta)
-        return (phi * W).sum(1, keepdim=True), phi
+        return torch.linalg.vecdot(phi, W), phi
 
 
 class GaussianRBF(Approximator):

@@ -3,7 +3,6 @@
 Every block here is continuous-time; :func:`discretise` samples it exactly (ZOH) for the loop.
 """
 
-from __future__ import annotations
 
 from collections.abc import Sequence
 
@@ -91,6 +90,7 @@ class ColumnFilter(nn.Module):
         self.order = A.shape[0]
         if self.order == 1:
             self.a, self.b = float(A[0, 0]), float(B[0, 0] * C[0, 0])
+            self.unit_gain = abs(self.a + self.b - 1.0) < 1e-12  # then z+ = z + b (u - z)
         for name, value in zip("ABC", (A, B, C)):
             self.register_buffer(name, torch.as_tensor(value))
 
@@ -105,5 +105,5 @@ class ColumnFilter(nn.Module):
     def step(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Next state for the input ``u`` (B, m); in place for a first-order filter."""
         if self.order == 1:
-            return z.mul_(self.a).add_(u, alpha=self.b)
+            return z.lerp_(u, self.b) if self.unit_gain else z.mul_(self.a).add_(u, alpha=self.b)
         return torch.addcmul(self.A @ z, self.B, u.unsqueeze(1))

@@ -8,8 +8,8 @@ step is then one matrix product for everything linear, plus the approximator, th
 the SPR filter and the update law.
 """
 
-from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import control as ct
@@ -22,6 +22,8 @@ from nnaug.features import DelayedIO
 from nnaug.linear import ColumnFilter, discretise, nominal_loop, relative_degree
 from nnaug.plant import TorsionalPendulum, residual_velocity
 from nnaug.update_laws import SigmaModification
+
+log = logging.getLogger(__name__)
 
 #: inputs of the fused system: the two nonlinear signals, then the exogenous ones
 INPUTS = ("nu_ad", "f", "y_c", "V_d", "unit")
@@ -43,6 +45,54 @@ class Trajectory:
     signals: dict[str, np.ndarray]
     status: list[str]
     t_diverged: list[float | None]
+
+
+class Stepper(nn.Module):
+    """The per-sample work of the loop over a run of samples in one schedule mode.
+
+    Written to be compiled by TorchScript (the Python overhead of ~20 small operations a sample
+    is most of the cost at small batch); it runs as plain Python when a part is not scriptable.
+    The history rows, delay-line slots and weight slots are handed over as lists of views, so a
+    step allocates nothing but its temporaries.
+    """
+
+    def __init__(self, approximator: Approximator, update_law: nn.Module, spr: ColumnFilter, friction: bool,
+                 v_c: float, v_s: float):
+        super().__init__()
+        self.approximator, self.update_law, self.spr = approximator, update_law, spr
+        self.friction, self.v_c, self.v_s = friction, v_c, v_s
+
+    def apply_friction(self, x: torch.Tensor, v: torch.Tensor, b_res: torch.Tensor) -> None:
+        """Add the friction of the step to the (stuck) next state ``x``, given the free velocity ``v``."""
+        if self.friction:
+            x.addmm_(residual_velocity(v, self.v_c, self.v_s), b_res)
+
+    def forward(self, k0: int, n: int, p0: int, adaptive: bool, M: torch.Tensor, E: list[torch.Tensor],
+                rows: list[torch.Tensor], X: list[torch.Tensor], Xv: list[torch.Tensor], v: list[torch.Tensor],
+                y_ad: list[torch.Tensor], sample: list[torch.Tensor], slots: list[list[torch.Tensor]],
+                line_rows: list[torch.Tensor], S: list[torch.Tensor], d: int, n_slots: int,
+                W_hist: list[torch.Tensor], W: torch.Tensor, zf: torch.Tensor, b_nu: torch.Tensor,
+                b_res: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Samples ``k0 .. k0+n-1`` into history rows ``p0 ..``; returns the new ``(W, zf)``.
+
+        ``E`` holds the exogenous terms of these samples only.
+
+        Friction acts after ``nu_ad``, on the velocity that includes it.
+        """
+        for i in range(n):
+            k, p = k0 + i, p0 + i
+            torch.addmm(E[i], X[p - 1], M, out=rows[p])
+            row, slot = k % d, (k // d) % n_slots
+            slots[row][slot].copy_(sample[p])
+            if adaptive:
+                nu_ad, phi = self.approximator(line_rows[row] @ S[slot], W)
+                Xv[p].addr_(nu_ad, b_nu)
+                self.apply_friction(X[p], v[p], b_res)
+                W = self.update_law.step(W, y_ad[p], self.spr.output(zf), W_hist[p])
+                zf = self.spr.step(zf, phi)
+            else:
+                self.apply_friction(X[p], v[p], b_res)
+        return W, zf
 
 
 class AugmentedLoop(nn.Module):
@@ -109,10 +159,22 @@ class AugmentedLoop(nn.Module):
             stuck = lambda Bt: np.hstack([Bt @ P, Bt[:, i_om:i_om + 1]])  # noqa: E731
             self.register_buffer(f"M{lc}{ad}", torch.as_tensor(np.hstack([stuck(s.A.T), s.C.T])))
             self.register_buffer(f"E{lc}{ad}", torch.as_tensor(np.hstack([stuck(s.B[:, 2:].T), s.D[:, 2:].T])))
-        self.register_buffer("b_nu", torch.as_tensor(stuck(sys.B[:, :1].T)))
+        self.register_buffer("b_nu", torch.as_tensor(stuck(sys.B[:, :1].T)[0]))
         self.register_buffer("b_res", torch.as_tensor(sys.B[:, 1:2].T / g))
         self.register_buffer("R", torch.as_tensor(self._realignment(sys, blocks[0])))
         self.features_block = slice(self.n_x + 1, self.n_x + 1 + len(features.signals))
+        self.stepper = Stepper(approximator, update_law, self.spr, plant.has_friction, self.v_c, self.v_s)
+        self.script = True
+
+    def _compiled(self):
+        """The stepper compiled by TorchScript, or as it is when ``script`` is off or it does not compile."""
+        if not self.script:
+            return self.stepper
+        try:
+            return torch.jit.script(self.stepper)
+        except Exception as err:  # a user's part that TorchScript cannot compile still runs
+            log.warning("running the loop uncompiled: TorchScript failed (%s)", str(err).splitlines()[0])
+            return self.stepper
 
     def _fuse(self, blocks, lc: int, ad: int) -> ct.StateSpace:
         """The sampled loop in schedule mode (linear controller on?, adaptive element on?)."""
@@ -178,7 +240,7 @@ class AugmentedLoop(nn.Module):
                 mask = torch.tensor([m == 2 * lc + ad for m in mode], device=device)
                 E[mask] = ext[mask] @ getattr(self, f"E{lc}{ad}")
                 M[2 * lc + ad] = getattr(self, f"M{lc}{ad}")
-        E = E.unbind(0)
+        E = list(E.unbind(0))
 
         H = torch.zeros(L + C, batch, self.width, dtype=dtype, device=device)
         rows = H.unbind(0)
@@ -188,12 +250,14 @@ class AugmentedLoop(nn.Module):
         v = [row[:, i_v:i_v + 1] for row in rows]
         y_ad = [row[:, i_yad:i_yad + 1] for row in rows]
         sample = [row[:, self.features_block] for row in rows]
-        delay_line = self.features.delay_line(self.dt, batch, dtype, device)
-        W_hist = torch.zeros(C + 1, batch, n_w, dtype=dtype, device=device)
-        W, w_slot = W_hist[C], [C] * C
+        line = self.features.delay_line(self.dt, batch, dtype, device)
+        # weights after sample in history row p live in W_hist[p]; row 0 carries them between chunks
+        W_hist = torch.zeros(L + C, batch, n_w, dtype=dtype, device=device)
+        W_rows = W_hist.unbind(0)
+        W, w_row = W_rows[0], [0] * (L + C)
         zf = self.spr.initial(batch, n_w, dtype, device)
-        a, neg_c = self.update_law.coefficients(self.dt, dtype, device)
-        friction, v_c, v_s = self.plant.has_friction, self.v_c, self.v_s
+        self.update_law.prepare(self.dt, batch)
+        stepper = self._compiled()
 
         n_rec = -(-T // record_every)
         cols = torch.tensor([*range(n_x + 1, self.width), self.columns["u"]], device=device)
@@ -202,47 +266,34 @@ class AugmentedLoop(nn.Module):
         finite = torch.ones(batch, dtype=torch.bool, device=device)
         t_div: list[float | None] = [None] * batch
 
-        approximator, law, spr = self.approximator.forward, self.update_law.step, self.spr
-        b_nu, b_res, R = self.b_nu, self.b_res, self.R
-        k0, p = 0, L
-        for k in range(T):
-            m = mode[k]
-            ad = m & 1
-            if ad and self.realign and k > 0 and not mode[k - 1] & 1:
-                X[p - 1].copy_(X[p - 1] @ R.T)
-                zf.zero_()
-            torch.addmm(E[k], X[p - 1], M[m], out=rows[p])
-            delay_line.push(k, sample[p])
-            if ad:
-                nu_ad, phi = approximator(delay_line.eta(k), W)
-                Xv[p].addmm_(nu_ad, b_nu)
-            if friction:
-                X[p].addmm_(residual_velocity(v[p], v_c, v_s), b_res)
-            if ad:
-                j = p - L
-                W = law(W, y_ad[p], spr.output(zf), a, neg_c, out=W_hist[j])
-                zf = spr.step(zf, phi)
-                w_slot[j] = j
-            p += 1
-            if p == L + C or k == T - 1:
-                n = p - L
-                r0, r1 = k0 // record_every, (k0 + n - 1) // record_every + 1
-                rec[r0:r1] = H[L:p:record_every].index_select(2, cols)
-                w_norm[r0:r1] = torch.linalg.vector_norm(W_hist[w_slot[:n:record_every]], dim=2)
-                W_hist[C].copy_(W)
-                W, w_slot = W_hist[C], [C] * C
-                bad = ~torch.isfinite(H[L:p]).all(2)
-                if bad.any():
-                    for b in (bad.any(0) & finite).nonzero().flatten().tolist():
-                        t_div[b] = float(t[k0 + int(bad[:, b].nonzero()[0])])
-                    finite &= ~bad.any(0)
-                    if not finite.any():
-                        T = k + 1
-                        break
-                H[:L] = H[p - L:p].clone()
-                k0, p = k + 1, L
-                if progress is not None:
-                    progress(k + 1, T)
+        for k0 in range(0, T, C):
+            n = min(C, T - k0)
+            for s0, s1 in _segments(mode, k0, k0 + n):
+                m = mode[s0]
+                if m & 1 and self.realign and s0 > 0 and not mode[s0 - 1] & 1:
+                    X[s0 - k0].copy_(X[s0 - k0] @ self.R.T)
+                    zf.zero_()
+                W, zf = stepper(s0, s1 - s0, L + s0 - k0, bool(m & 1), M[m], E[s0:s1], rows, X, Xv, v, y_ad, sample,
+                                line.slots, line.rows, line.S, line.d, line.n_slots, W_rows, W, zf,
+                                self.b_nu, self.b_res)
+                seg = range(L + s0 - k0, L + s1 - k0)
+                w_row[seg.start:seg.stop] = seg if m & 1 else [w_row[seg.start - 1]] * len(seg)
+            r0, r1 = k0 // record_every, (k0 + n - 1) // record_every + 1
+            rec[r0:r1] = H[L:L + n:record_every].index_select(2, cols)
+            w_norm[r0:r1] = torch.linalg.vector_norm(W_hist[w_row[L:L + n:record_every]], dim=2)
+            W_rows[0].copy_(W)
+            W, w_row = W_rows[0], [0] * (L + C)
+            bad = ~torch.isfinite(H[L:L + n]).all(2)
+            if bad.any():
+                for b in (bad.any(0) & finite).nonzero().flatten().tolist():
+                    t_div[b] = float(t[k0 + int(bad[:, b].nonzero()[0])])
+                finite &= ~bad.any(0)
+                if not finite.any():
+                    T = k0 + n
+                    break
+            H[:L] = H[L + n - L:L + n].clone()
+            if progress is not None:
+                progress(k0 + n, T)
         n_done = -(-T // record_every)
         sig = {name: rec[:n_done, :, i].T.cpu().numpy() for i, name in enumerate([*self.outputs, "u"])}
         sig["w_norm"] = w_norm[:n_done].T.cpu().numpy()
@@ -253,3 +304,12 @@ class AugmentedLoop(nn.Module):
         sig["delta"] = sig["u"].copy()
         sig["u_h"] = np.zeros_like(sig["u"])
         return Trajectory(sig, ["ok" if f else "diverged" for f in finite.tolist()], t_div)
+
+
+def _segments(mode: list[int], k0: int, k1: int):
+    """Maximal runs ``[s0, s1)`` of constant ``mode`` within ``[k0, k1)``."""
+    s0 = k0
+    for k in range(k0 + 1, k1 + 1):
+        if k == k1 or mode[k] != mode[s0]:
+            yield s0, k
+            s0 = k

@@ -1,6 +1,5 @@
 """Three-disk torsional pendulum (ECP Model 205), eq. (53), with stiction on the driven disk."""
 
-from __future__ import annotations
 
 from collections.abc import Sequence
 

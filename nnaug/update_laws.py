@@ -1,6 +1,5 @@
 """Weight update laws, eq. (31)."""
 
-from __future__ import annotations
 
 import torch
 from torch import nn
@@ -28,22 +27,27 @@ class SigmaModification(nn.Module):
         super().__init__()
         self.register_buffer("gamma", torch.as_tensor(gamma, dtype=torch.float64).reshape(-1, 1))
         self.register_buffer("sigma", torch.as_tensor(sigma, dtype=torch.float64).reshape(-1, 1))
+        self.scalar, self.a, self.neg_c = True, 1.0, 0.0
+        self.register_buffer("a_t", torch.ones(1, 1, dtype=torch.float64), persistent=False)
+        self.register_buffer("neg_c_t", torch.zeros(1, 1, dtype=torch.float64), persistent=False)
 
-    def coefficients(self, dt: float, dtype, device):
-        """``(a, -c)`` of the sampled law: floats for scalar gains, else (B, 1) tensors."""
+    def coefficients(self, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(a, c)`` of the sampled law, each (B or 1, 1)."""
         rate = self.gamma * self.sigma * dt
-        a = torch.exp(-rate)
         c = torch.where(self.sigma > 0, -torch.expm1(-rate) / self.sigma.clamp_min(1e-300), self.gamma * dt)
-        if a.numel() == 1 and c.numel() == 1:
-            return float(a), -float(c)
-        return a.to(dtype=dtype, device=device), (-c).to(dtype=dtype, device=device)
+        return torch.exp(-rate), c
 
-    @staticmethod
-    def step(W: torch.Tensor, y_ad: torch.Tensor, phi_f: torch.Tensor, a, neg_c, out: torch.Tensor) -> torch.Tensor:
-        """One sample of the law from ``W`` (B, n_basis) into ``out``; ``y_ad`` (B, 1).
+    def prepare(self, dt: float, batch: int) -> None:
+        """Fix the sample time for the next run (``batch`` members)."""
+        a, c = self.coefficients(dt)
+        if a.shape[0] not in (1, batch):
+            raise ValueError(f"update_law: {a.shape[0]} gains for a batch of {batch}")
+        self.scalar = a.numel() == 1
+        self.a, self.neg_c = float(a[0, 0]), -float(c[0, 0])
+        self.a_t, self.neg_c_t = a, -c
 
-        ``a`` and ``neg_c`` are floats for scalar gains, (B, 1) tensors for per-member gains.
-        """
-        if isinstance(neg_c, float):
-            return torch.mul(W, a, out=out).addcmul_(y_ad, phi_f, value=neg_c)
-        return torch.mul(W, a, out=out).addcmul_(y_ad * neg_c, phi_f)
+    def step(self, W: torch.Tensor, y_ad: torch.Tensor, phi_f: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+        """One sample from ``W`` (B, n_basis) into ``out``; ``y_ad`` (B, 1)."""
+        if self.scalar:
+            return torch.mul(W, self.a, out=out).addcmul_(y_ad, phi_f, value=self.neg_c)
+        return torch.mul(W, self.a_t, out=out).addcmul_(y_ad * self.neg_c_t, phi_f)
