@@ -1,10 +1,9 @@
 """TensorBoard logging of a run: one event folder, ``<run dir>/tb``."""
 
-from __future__ import annotations
-
 from pathlib import Path
 
 import numpy as np
+from tensorboard.compat.proto.summary_pb2 import Summary
 from torch.utils.tensorboard import SummaryWriter
 
 #: logged scalars, tag -> trajectory key
@@ -20,15 +19,21 @@ def open_writer(run_dir: Path) -> SummaryWriter:
 def log_trajectory(writer: SummaryWriter, sig: dict[str, np.ndarray], dt: float, every: float) -> None:
     """Scalars every ``every`` seconds of simulated time; the step is the sample index.
 
-    A batch of B members logs each member under ``member_<i>/``.
+    All tags of one step go out as one summary (``add_scalar`` per value costs ~20x more). A batch
+    of B members logs each member under ``member_<i>/``.
     """
     stride = max(1, round(every / dt))
     t = sig["t"]
-    steps = np.round(t / dt).astype(np.int64)
     idx = np.arange(0, len(t), stride)
+    steps = np.round(t[idx] / dt).astype(np.int64)
+    tags, values = [], []
     for tag, key in SCALARS.items():
         x = np.atleast_2d(sig[key])
         for b, row in enumerate(x):
-            name = tag if x.shape[0] == 1 else f"member_{b}/{tag}"
-            for i in idx:
-                writer.add_scalar(name, float(row[i]), int(steps[i]), walltime=float(t[i]))
+            tags.append(tag if x.shape[0] == 1 else f"member_{b}/{tag}")
+            values.append(row[idx])
+    values = np.asarray(values, dtype=np.float64)
+    file_writer = writer._get_file_writer()
+    for j, step in enumerate(steps.tolist()):
+        summary = Summary(value=[Summary.Value(tag=tag, simple_value=v) for tag, v in zip(tags, values[:, j].tolist())])
+        file_writer.add_summary(summary, step, float(t[idx[j]]))
