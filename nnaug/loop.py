@@ -45,6 +45,9 @@ class Trajectory:
     signals: dict[str, np.ndarray]
     status: list[str]
     t_diverged: list[float | None]
+    #: snapshots of the weights every ``weights_every`` samples: times (S,) and weights (S, B, n_basis)
+    weight_times: np.ndarray | None = None
+    weights: np.ndarray | None = None
 
 
 class Stepper(nn.Module):
@@ -220,12 +223,14 @@ class AugmentedLoop(nn.Module):
 
     @torch.inference_mode()
     def run(self, t: torch.Tensor, y_c: torch.Tensor, V_d: torch.Tensor, linear_on: torch.Tensor,
-            adaptive_on: torch.Tensor, batch: int = 1, record_every: int = 1, progress=None) -> Trajectory:
+            adaptive_on: torch.Tensor, batch: int = 1, record_every: int = 1, weights_every: int = 0,
+            progress=None) -> Trajectory:
         """Simulate the loop over the grid ``t`` (T,) with the exogenous signals given on it.
 
         ``linear_on`` and ``adaptive_on`` (T,) are the schedule. Returns every ``record_every``-th
-        sample of each signal as (B, T_rec) numpy arrays. Members whose state stops being finite
-        are reported as diverged; the run stops early when all have.
+        sample of each signal as (B, T_rec) numpy arrays, and with ``weights_every`` > 0 the weights
+        every that many samples. Members whose state stops being finite are reported as diverged;
+        the run stops early when all have.
         """
         dtype, device = self.b_nu.dtype, self.b_nu.device
         T, L, n_w = len(t), 1, self.approximator.n_basis
@@ -265,6 +270,7 @@ class AugmentedLoop(nn.Module):
         w_norm = torch.empty(n_rec, batch, dtype=dtype, device=device)
         finite = torch.ones(batch, dtype=torch.bool, device=device)
         t_div: list[float | None] = [None] * batch
+        snapshots: list[tuple[int, np.ndarray]] = []
 
         for k0 in range(0, T, C):
             n = min(C, T - k0)
@@ -281,6 +287,9 @@ class AugmentedLoop(nn.Module):
             r0, r1 = k0 // record_every, (k0 + n - 1) // record_every + 1
             rec[r0:r1] = H[L:L + n:record_every].index_select(2, cols)
             w_norm[r0:r1] = torch.linalg.vector_norm(W_hist[w_row[L:L + n:record_every]], dim=2)
+            if weights_every:
+                ks = range(-(-k0 // weights_every) * weights_every, k0 + n, weights_every)
+                snapshots += [(k, W_hist[w_row[L + k - k0]].cpu().numpy()) for k in ks]
             W_rows[0].copy_(W)
             W, w_row = W_rows[0], [0] * (L + C)
             bad = ~torch.isfinite(H[L:L + n]).all(2)
@@ -303,7 +312,11 @@ class AugmentedLoop(nn.Module):
         sig["nu_ad"] = np.where(on, sig["nu_dc"] - self.D_r * (sig["u"] - sig["u_lc"]), 0.0)
         sig["delta"] = sig["u"].copy()
         sig["u_h"] = np.zeros_like(sig["u"])
-        return Trajectory(sig, ["ok" if f else "diverged" for f in finite.tolist()], t_div)
+        status = ["ok" if f else "diverged" for f in finite.tolist()]
+        if not snapshots:
+            return Trajectory(sig, status, t_div)
+        times = t[[k for k, _ in snapshots]].cpu().numpy()
+        return Trajectory(sig, status, t_div, times, np.stack([w for _, w in snapshots]))
 
 
 def _segments(mode: list[int], k0: int, k1: int):

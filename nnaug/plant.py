@@ -67,8 +67,8 @@ class TorsionalPendulum(nn.Module):
         B: float = 0.0018540,
         K_vt: float = 0.42,
         K_d: float = 0.05,
-        coulomb: float = 0.0015,
-        stiction: float = 0.002,
+        coulomb: float = 0.006,
+        stiction: float = 0.008,
         output_disk: int = 3,
         integrator: str = "rk4",
     ):
