@@ -43,22 +43,31 @@ class GaussianRBF(Approximator):
     grid_levels : int
         Centres are drawn at random from a grid of this many levels on [-1, 1] in each
         normalised coordinate (the bias coordinate of every centre is 1).
-    seed : int
-        Seed of the generator that draws the centres.
+    seed : int or sequence of int
+        Seed of the generator that draws the centres; one seed per batch member gives each
+        member its own centres.
     """
 
-    def __init__(self, n_eta: int, n_centers: int = 78, width: float = 5**0.5, grid_levels: int = 5, seed: int = 0):
+    def __init__(self, n_eta: int, n_centers: int = 78, width: float = 5**0.5, grid_levels: int = 5, seed=0):
         super().__init__()
-        gen = torch.Generator().manual_seed(int(seed))
+        seeds = [int(seed)] if isinstance(seed, int) else [int(s) for s in seed]
         levels = torch.linspace(-1.0, 1.0, int(grid_levels), dtype=torch.float64)
-        centers = levels[torch.randint(int(grid_levels), (int(n_centers), n_eta), generator=gen)]
-        centers[:, 0] = 1.0
+        centers = torch.stack([levels[torch.randint(int(grid_levels), (int(n_centers), n_eta),
+                                                    generator=torch.Generator().manual_seed(s))] for s in seeds])
+        centers[:, :, 0] = 1.0
         sigma = torch.full((int(n_centers),), float(width), dtype=torch.float64)
-        self.n_basis = int(n_centers)
-        self.register_buffer("centers", centers)
-        self.register_buffer("M", (centers / sigma[:, None]).T.contiguous())
-        self.register_buffer("b", -(centers**2).sum(1) / (2 * sigma))
+        self.n_basis, self.members = int(n_centers), len(seeds)
+        self.batched = self.members > 1
+        M = (centers / sigma[:, None]).transpose(1, 2).contiguous()  # (S, n_eta, n_basis)
+        b = -(centers**2).sum(2) / (2 * sigma)  # (S, n_basis)
+        self.register_buffer("centers", centers if self.batched else centers[0])
+        self.register_buffer("M", M if self.batched else M[0])
+        self.register_buffer("b", b.unsqueeze(1) if self.batched else b[0])
         self.register_buffer("A2", (-1.0 / (2 * sigma)).expand(n_eta, -1).contiguous())
 
     def basis(self, eta: torch.Tensor) -> torch.Tensor:
-        return torch.addmm(self.b, eta, self.M).addmm_(eta * eta, self.A2).exp_()
+        if self.batched:
+            arg = torch.baddbmm(self.b, eta.unsqueeze(1), self.M).squeeze(1)
+        else:
+            arg = torch.addmm(self.b, eta, self.M)
+        return arg.addmm_(eta * eta, self.A2).exp_()

@@ -10,6 +10,7 @@ the SPR filter and the update law.
 
 
 import logging
+import warnings
 from dataclasses import dataclass
 
 import control as ct
@@ -174,7 +175,9 @@ class AugmentedLoop(nn.Module):
         if not self.script:
             return self.stepper
         try:
-            return torch.jit.script(self.stepper)
+            with warnings.catch_warnings():  # deprecated upstream, still the fastest option here (README)
+                warnings.simplefilter("ignore", DeprecationWarning)
+                return torch.jit.script(self.stepper)
         except Exception as err:  # a user's part that TorchScript cannot compile still runs
             log.warning("running the loop uncompiled: TorchScript failed (%s)", str(err).splitlines()[0])
             return self.stepper
@@ -262,6 +265,9 @@ class AugmentedLoop(nn.Module):
         W, w_row = W_rows[0], [0] * (L + C)
         zf = self.spr.initial(batch, n_w, dtype, device)
         self.update_law.prepare(self.dt, batch)
+        members = getattr(self.approximator, "members", 1)
+        if members not in (1, batch):
+            raise ValueError(f"approximator: {members} members (seeds) for a batch of {batch}")
         stepper = self._compiled()
 
         n_rec = -(-T // record_every)

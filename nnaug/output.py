@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -21,6 +22,7 @@ def _atomic(path: Path, write) -> None:
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
+        os.chmod(tmp, 0o644)  # mkstemp makes it 0600
         os.replace(tmp, path)
     except BaseException:
         os.unlink(tmp)
@@ -33,5 +35,14 @@ def save_trajectory(path: Path, signals: dict[str, np.ndarray]) -> None:
     _atomic(path, lambda f: np.savez(f, **arrays))
 
 
+def _strict(x):
+    """NaN and infinities as null, so the file is strict JSON."""
+    if isinstance(x, dict):
+        return {k: _strict(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_strict(v) for v in x]
+    return None if isinstance(x, float) and not math.isfinite(x) else x
+
+
 def save_json(path: Path, data: dict) -> None:
-    _atomic(path, lambda f: f.write(json.dumps(data, indent=2, allow_nan=True).encode()))
+    _atomic(path, lambda f: f.write(json.dumps(_strict(data), indent=2, allow_nan=False).encode()))

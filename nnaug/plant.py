@@ -77,12 +77,14 @@ class TorsionalPendulum(nn.Module):
         self.J, self.K, self.B = J, float(K), float(B)
         self.K_vt, self.K_d = float(K_vt), float(K_d)
         self.coulomb, self.stiction = float(coulomb), float(stiction)
+        if not 0.0 <= self.coulomb <= self.stiction:
+            raise ValueError(f"plant.stiction={stiction}, plant.coulomb={coulomb}: need 0 <= coulomb <= stiction")
         self.output_disk = int(output_disk)
         self.integrator = integrator
 
     @property
     def has_friction(self) -> bool:
-        return self.stiction > 0.0
+        return self.stiction > 0.0  # stiction >= coulomb >= 0
 
     #: index of disk 3's velocity in the state, where friction acts
     omega_index = 5

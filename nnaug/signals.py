@@ -29,8 +29,8 @@ class SquareWave(nn.Module):
 
     def forward(self, t: torch.Tensor) -> torch.Tensor:
         phase = torch.remainder(t - self.start, self.period) < self.period / 2
-        wave = torch.where(phase, self.high, self.low).to(t.dtype)
-        return torch.where(t < self.start, self.before, wave).to(t.dtype)
+        level = lambda x: torch.full_like(t, x)  # noqa: E731  (keeps the grid's precision)
+        return torch.where(t < self.start, level(self.before), torch.where(phase, level(self.high), level(self.low)))
 
 
 class SumOfSines(nn.Module):

@@ -11,7 +11,7 @@ import pytest
 import scipy.linalg as sl
 import torch
 
-from helpers import DT, J, K_D, K_VT, LEAD_FIG6, LEAD_FIG7, grid, make_loop, run
+from helpers import DT, J, K_VT, LEAD_FIG6, LEAD_FIG7, grid, make_loop, run
 from nnaug.linear import lead_controller
 from nnaug.plant import TorsionalPendulum, residual_velocity
 
@@ -314,4 +314,5 @@ def test_coulomb_friction_is_applied_whatever_the_static_level(stiction):
     theta = np.where(tn < 0.5, acc * tn**2 / 2, th1 + v1 * (tn - 0.5) - dec * (tn - 0.5) ** 2 / 2)
     tau = np.where(tn < 0.5, 2.5 * f_c, 0.0)
     sig, _ = run(loop, t, torch.as_tensor(theta + tau / K_VT))
-    np.testing.assert_allclose(sig["y"], theta, atol=1e-9)
+    np.testing.assert_allclose(sig["y"], theta, atol=1e-9,
+                               err_msg=f"coulomb={f_c}, stiction={stiction}: disk 3 does not feel Coulomb friction")

@@ -23,7 +23,7 @@ def coefficients(law, dt):
         a, c = law.coefficients(dt)
     else:
         a, neg_c = law.coefficients(dt, torch.float64, "cpu")
-        c = -neg_c if isinstance(neg_c, float) else -neg_c
+        c = -neg_c
     return np.atleast_2d(np.asarray(a, dtype=float)), np.atleast_2d(np.asarray(c, dtype=float))
 
 

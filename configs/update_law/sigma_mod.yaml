@@ -2,3 +2,4 @@
 _target_: nnaug.update_laws.SigmaModification
 gamma: 100.0
 sigma: 0.5
+integrator: exact   # exact sampling (stable for any gain) | euler (a real-time implementation)

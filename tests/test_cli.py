@@ -1,0 +1,137 @@
+"""The ``nnaug`` command as a subprocess (never the @hydra.main function in-process): what a run
+writes into its directory."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nnaug import metrics as M
+
+T_FINAL, DT = 2.0, 1e-3
+N = round(T_FINAL / DT)
+RUNS = {
+    "fig7": ["experiment=fig7"],
+    "fig6": ["experiment=fig6"],
+    "fig6_off": ["experiment=fig6", "adaptive.enabled=false"],
+}
+ARRAYS = ["t", "y", "y_m", "y_c", "y_nom", "u", "delta", "u_h", "w_norm"]
+TAGS = {"signals/y", "signals/y_m", "signals/y_c", "signals/y_nom", "errors/ytilde", "errors/y_ad", "control/u",
+        "control/delta", "control/u_h", "control/nu_ad", "control/nu_dc", "weights/w_norm"}
+
+
+def nnaug_command():
+    exe = Path(sys.executable).with_name("nnaug")
+    if exe.exists():
+        return [str(exe)]
+    found = shutil.which("nnaug")
+    return [found] if found else [sys.executable, "-m", "nnaug.app"]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """The three runs, started together (they are independent processes); name -> (dir, result)."""
+    root = tmp_path_factory.mktemp("cli")
+    env = {**os.environ, "HYDRA_FULL_ERROR": "1"}
+    procs = {}
+    for name, overrides in RUNS.items():
+        run_dir = root / name
+        cmd = [*nnaug_command(), *overrides, f"sim.t_final={T_FINAL}", f"hydra.run.dir={run_dir}"]
+        procs[name] = (run_dir, subprocess.Popen(cmd, cwd=root, env=env, stdout=subprocess.PIPE,
+                                                 stderr=subprocess.PIPE, text=True))
+    out = {}
+    for name, (run_dir, p) in procs.items():
+        stdout, stderr = p.communicate(timeout=300)
+        out[name] = (run_dir, p.returncode, stdout, stderr)
+    return out
+
+
+def completed(runs, name):
+    run_dir, rc, stdout, stderr = runs[name]
+    assert rc == 0, f"nnaug {RUNS[name]} failed:\n{stderr[-3000:]}"
+    return run_dir, stdout
+
+
+@pytest.mark.parametrize("name", list(RUNS))
+def test_run_writes_trajectory_and_metrics(runs, name):
+    run_dir, stdout = completed(runs, name)
+    assert "status=ok" in stdout
+    with np.load(run_dir / "trajectory.npz") as z:
+        for key in ARRAYS:
+            assert key in z.files, key
+            assert z[key].shape == (N,), key
+            assert np.all(np.isfinite(z[key])), key
+        np.testing.assert_allclose(z["t"], np.arange(N) * DT, rtol=0, atol=1e-12)
+        traj = {k: z[k] for k in z.files}
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["status"] == "ok" and metrics["t_diverged"] is None
+    assert metrics["experiment"] == RUNS[name][0].split("=")[1]
+    # the reported figures are those of the written trajectory
+    for phase, entry in metrics["phases"].items():
+        if phase == "all" or phase == "open_loop":
+            t0, t1 = (0.0, 30.0) if phase == "all" else (0.0, 7.0)
+            mask = M.phase_mask(traj["t"], [(t0, t1)])
+            assert entry["rms_y_ynom"] == pytest.approx(np.sqrt(np.mean((traj["y"] - traj["y_nom"])[mask] ** 2)),
+                                                        rel=1e-12)
+            assert entry["max_abs_u"] == pytest.approx(np.abs(traj["u"][mask]).max(), rel=1e-12, abs=0)
+    assert metrics["w_norm_final"] == pytest.approx(traj["w_norm"][-1], rel=1e-12, abs=0)
+
+
+@pytest.mark.parametrize("name", list(RUNS))
+def test_run_writes_tensorboard_scalars(runs, name):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run_dir, _ = completed(runs, name)
+    assert list((run_dir / "tb").glob("events.out.tfevents.*"))
+    acc = EventAccumulator(str(run_dir / "tb"), size_guidance={"scalars": 0})
+    acc.Reload()
+    assert TAGS <= set(acc.Tags()["scalars"])
+    with np.load(run_dir / "trajectory.npz") as z:
+        for tag, key in [("signals/y", "y"), ("control/u", "u"), ("weights/w_norm", "w_norm"), ("signals/y_c", "y_c")]:
+            events = acc.Scalars(tag)
+            steps = np.array([e.step for e in events])
+            np.testing.assert_array_equal(steps, np.arange(0, N, 10))  # every 0.01 s of simulated time
+            np.testing.assert_allclose([e.value for e in events], z[key][steps], rtol=1e-6, atol=1e-30)
+
+
+@pytest.mark.parametrize("name", list(RUNS))
+def test_run_writes_response_plot(runs, name):
+    import matplotlib.image
+
+    run_dir, _ = completed(runs, name)
+    png = run_dir / "plots" / "response.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    img = matplotlib.image.imread(png)
+    assert img.shape[0] > 300 and img.shape[1] > 300
+    assert img[..., :3].std() > 0.01  # not a blank canvas
+
+
+def test_adaptive_disabled_means_linear_controller_alone(runs):
+    on_dir, _ = completed(runs, "fig6")
+    off_dir, _ = completed(runs, "fig6_off")
+    with np.load(off_dir / "trajectory.npz") as off, np.load(on_dir / "trajectory.npz") as on:
+        np.testing.assert_array_equal(off["w_norm"], 0.0)
+        np.testing.assert_array_equal(off["u"], off["u_lc"])
+        assert on["w_norm"].max() > 0 and np.abs(on["u"] - on["u_lc"]).max() > 1e-3
+        off_traj = {k: off[k] for k in off.files}
+    assert not (off_dir / "baseline.npz").exists()
+    # the augmented run's baseline is the same configuration with the element off: bit-identical
+    with np.load(on_dir / "baseline.npz") as base:
+        for key in ARRAYS:
+            assert np.array_equal(base[key], off_traj[key]), key
+    metrics = json.loads((on_dir / "metrics.json").read_text())
+    assert set(metrics["baseline"]) == set(metrics["phases"])
+
+
+def test_fig7_start_is_open_loop(runs):
+    run_dir, _ = completed(runs, "fig7")
+    with np.load(run_dir / "trajectory.npz") as z:
+        np.testing.assert_array_equal(z["u"], 0.0)  # the lead switches on at 7 s
+        np.testing.assert_array_equal(z["y_c"], 0.0)
+        np.testing.assert_array_equal(z["w_norm"], 0.0)
+        assert np.abs(z["y"]).max() > 1e-3  # the 15.7 rad/s disturbance shakes the plant

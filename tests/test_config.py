@@ -1,0 +1,133 @@
+"""Hydra configs through the compose API: every config group option instantiates, the public keys
+exist and can be overridden, and each experiment is the scenario of design.md section 4."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra.utils import instantiate
+
+import nnaug.app
+from nnaug.app import build_loop
+from nnaug.approximators import GaussianRBF
+from nnaug.loop import AugmentedLoop
+
+CONFIG_DIR = Path(nnaug.app.config_dir())
+OPTIONS = sorted((p.parent.name, p.stem) for p in CONFIG_DIR.glob("*/*.yaml"))
+GROUPS = sorted({g for g, _ in OPTIONS} - {"experiment"})
+
+
+def test_config_dir_has_every_group():
+    assert (CONFIG_DIR / "config.yaml").is_file()
+    assert {"plant", "model", "controller", "compensator", "spr", "features", "approximator", "update_law",
+            "experiment"} <= {g for g, _ in OPTIONS}
+
+
+def instantiate_group(cfg, group):
+    if group == "approximator":
+        return instantiate(cfg.approximator, n_eta=instantiate(cfg.features).n_eta)
+    return instantiate(cfg[group])
+
+
+@pytest.mark.parametrize("group, option", [o for o in OPTIONS if o[0] != "experiment"])
+def test_every_group_option_instantiates(compose_cfg, group, option):
+    cfg = compose_cfg([f"{group}={option}"])
+    obj = instantiate_group(cfg, group)
+    assert obj is not None
+    assert isinstance(build_loop(cfg), AugmentedLoop)
+
+
+@pytest.mark.parametrize("experiment", [o for g, o in OPTIONS if g == "experiment"])
+def test_every_experiment_builds_and_runs_briefly(compose_cfg, experiment):
+    cfg = compose_cfg([f"experiment={experiment}", "sim.t_final=0.2"])
+    assert cfg.name == experiment
+    loop = build_loop(cfg)
+    traj, _ = nnaug.app.simulate(cfg, loop, adaptive=cfg.adaptive.enabled)
+    assert traj.status == ["ok"] and traj.signals["y"].shape == (1, 200)
+
+
+PUBLIC = [
+    ("seed", 11), ("sim.dt", 0.002), ("sim.t_final", 3.5), ("adaptive.enabled", False), ("plant.J", 0.02),
+    ("plant.K", 2.0), ("plant.B", 0.003), ("plant.K_vt", 0.5), ("plant.K_d", 0.07), ("plant.coulomb", 0.001),
+    ("plant.stiction", 0.0095), ("approximator.n_centers", 40), ("update_law.gamma", 50.0), ("update_law.sigma", 0.2),
+]
+
+
+def test_public_keys_exist(compose_cfg):
+    cfg = compose_cfg()
+    for key, _ in PUBLIC:
+        node = cfg
+        for part in key.split("."):
+            assert part in node, key
+            node = node[part]
+    assert cfg.name == "fig7"  # the default experiment
+
+
+@pytest.mark.parametrize("key, value", PUBLIC)
+def test_public_key_override_takes_effect(compose_cfg, key, value):
+    cfg = compose_cfg([f"{key}={value}"])
+    node = cfg
+    for part in key.split("."):
+        node = node[part]
+    assert node == value
+    group, _, name = key.partition(".")
+    if group == "plant":
+        plant = instantiate(cfg.plant)
+        got = plant.J if name == "J" else getattr(plant, name)
+        assert got == ([value] * 3 if name == "J" else value)
+        A = plant.continuous().A
+        assert A[3, 0] == pytest.approx(-plant.K / plant.J[0])
+    elif group == "approximator":
+        assert instantiate_group(cfg, group).n_basis == value
+    elif group == "update_law":
+        assert getattr(instantiate(cfg.update_law), name).item() == value
+    elif key == "seed":
+        rbf = instantiate_group(cfg, "approximator")
+        assert torch.equal(rbf.centers, GaussianRBF(rbf.centers.shape[1], seed=value).centers)
+    elif key == "sim.dt":
+        scenario = instantiate(cfg.scenario)
+        t = scenario.grid(cfg.sim.dt, cfg.sim.t_final)
+        assert len(t) == round(cfg.sim.t_final / value) and float(t[1] - t[0]) == value
+        # (build_loop below: the feature delay 0.1 s is still a multiple of dt)
+    assert isinstance(build_loop(cfg), AugmentedLoop)
+
+
+def test_list_overrides(compose_cfg):
+    cfg = compose_cfg(["plant.J=[0.01,0.02,0.03]", "update_law.gamma=[50.0,100.0]", "update_law.sigma=[0.5,0.25]"])
+    assert instantiate(cfg.plant).J == [0.01, 0.02, 0.03]
+    law = instantiate(cfg.update_law)
+    assert law.gamma.shape == (2, 1) and law.gamma.flatten().tolist() == [50.0, 100.0]
+
+
+def test_fig7_scenario_is_design_section_4(compose_cfg):
+    cfg = compose_cfg(["experiment=fig7"])
+    assert cfg.sim.t_final == 45.0
+    assert (cfg.controller.K1, cfg.controller.a1) == (1.853, 8.0)
+    sc = instantiate(cfg.scenario)
+    t = sc.grid(cfg.sim.dt, cfg.sim.t_final)
+    s = sc.signals(t)
+    tn = t.numpy()
+    twenty = math.radians(20)
+    y_c = np.where(tn < 22, 0.0, np.where(np.mod(tn - 22, 5.0) < 2.5, twenty, -twenty))
+    np.testing.assert_allclose(s["y_c"].numpy(), y_c, rtol=1e-7, atol=0)
+    V_d = np.where(tn < 22, 0.7 * np.sin(15.7 * tn),
+                   0.4 * (np.sin(tn) + np.sin(3 * tn) + np.sin(15.7 * tn) + np.sin(27.7 * tn)))
+    np.testing.assert_allclose(s["V_d"].numpy(), V_d, atol=1e-12)
+    np.testing.assert_array_equal(s["linear_on"].numpy(), tn >= 7)
+    np.testing.assert_array_equal(s["adaptive_on"].numpy(), ((tn >= 14) & (tn < 22)) | (tn >= 29))
+
+
+def test_fig6_scenario_is_design_section_4(compose_cfg):
+    cfg = compose_cfg(["experiment=fig6"])
+    assert cfg.sim.t_final == 30.0
+    assert (cfg.controller.K1, cfg.controller.a1) == (0.67, 4.8)
+    assert cfg.plant.stiction > 0
+    sc = instantiate(cfg.scenario)
+    t = sc.grid(cfg.sim.dt, cfg.sim.t_final)
+    s = sc.signals(t)
+    tn = t.numpy()
+    np.testing.assert_allclose(s["y_c"].numpy(), np.where(np.mod(tn, 10) < 5, math.radians(20), 0.0), rtol=1e-7)
+    np.testing.assert_array_equal(s["V_d"].numpy(), 0.0)
+    assert s["linear_on"].all() and s["adaptive_on"].all()
