@@ -76,7 +76,8 @@ def discretise(sys: ct.StateSpace, dt: float) -> ct.StateSpace:
 class ColumnFilter(nn.Module):
     r"""A sampled, strictly proper SISO filter applied to each of ``m`` signals at once.
 
-    State ``z`` (B, n, m); for a first-order filter (B, m), scaled so that the output is the state.
+    State ``z`` (B, n, ...) for signals (B, ...); for a first-order filter (B, ...), scaled so that
+    the output is the state.
 
     .. math::
         z^+ = A z + B u, \qquad y = C z
@@ -94,16 +95,20 @@ class ColumnFilter(nn.Module):
         for name, value in zip("ABC", (A, B, C)):
             self.register_buffer(name, torch.as_tensor(value))
 
-    def initial(self, batch: int, m: int, dtype, device) -> torch.Tensor:
-        shape = (batch, m) if self.order == 1 else (batch, self.order, m)
-        return torch.zeros(shape, dtype=dtype, device=device)
+    def initial(self, like: torch.Tensor) -> torch.Tensor:
+        """Zero state for filtering signals shaped like ``like`` (B, ...)."""
+        if self.order == 1:
+            return torch.zeros_like(like)
+        return like.new_zeros([like.shape[0], self.order] + list(like.shape[1:]))
 
     def output(self, z: torch.Tensor) -> torch.Tensor:
-        """Filtered signals (B, m)."""
-        return z if self.order == 1 else (self.C @ z).squeeze(1)
+        """Filtered signals, shaped like the input."""
+        if self.order == 1:
+            return z
+        return (self.C @ z.flatten(2)).view([z.shape[0]] + list(z.shape[2:]))
 
     def step(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """Next state for the input ``u`` (B, m); in place for a first-order filter."""
+        """Next state for the input ``u`` (B, ...); in place for a first-order filter."""
         if self.order == 1:
             return z.lerp_(u, self.b) if self.unit_gain else z.mul_(self.a).add_(u, alpha=self.b)
-        return torch.addcmul(self.A @ z, self.B, u.unsqueeze(1))
+        return torch.addcmul(self.A @ z.flatten(2), self.B, u.reshape(u.shape[0], 1, -1)).view(z.shape)

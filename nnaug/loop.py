@@ -2,10 +2,10 @@
 
 Every linear block is sampled on its own (plant: RK4 or ZOH with its inputs held; controller,
 model, compensator, nominal loop: exact ZOH), and python-control's ``interconnect`` folds them
-and their interconnection into one sampled system per schedule mode with the two nonlinear
-signals, the approximator output ``nu_ad`` and the friction torque ``f``, left as inputs. One
-step is then one matrix product for everything linear, plus the approximator, the friction law,
-the SPR filter and the update law.
+and their interconnection into one sampled system per schedule mode with the three nonlinear
+signals left as inputs: the approximator output ``nu_ad``, the friction torque ``f`` and the
+actuator deficit ``d = g(u) - u`` (eq. 33). One step is then one matrix product for everything
+linear, plus the approximator, the friction law, the actuator, the SPR filter and the update law.
 """
 
 
@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import control as ct
 import numpy as np
+import scipy.linalg
 import torch
 from torch import nn
 
@@ -26,11 +27,12 @@ from nnaug.update_laws import SigmaModification
 
 log = logging.getLogger(__name__)
 
-#: inputs of the fused system: the two nonlinear signals, then the exogenous ones
-INPUTS = ("nu_ad", "f", "y_c", "V_d", "unit")
-#: recorded outputs of the fused system, besides the model state ``x_m[i]``
-OUTPUTS = ("y", "y_m", "u_prev", "y_ad", "nu_dc", "u_lc", "ytilde", "y_nom", "one")
-
+#: inputs of the fused system: the nonlinear signals, then the exogenous ones
+INPUTS = ("nu_ad", "f", "deficit", "y_c", "V_d", "unit")
+N_NONLINEAR = 3
+#: recorded outputs of the fused system, besides the model state ``x_m[i]``; ``u_lin`` is the
+#: control without ``nu_ad``
+OUTPUTS = ("y", "y_m", "u_prev", "y_ad", "nu_dc", "u_lc", "u_lin", "ytilde", "y_nom", "one")
 
 
 def _static(D, inputs, outputs, name, dt) -> ct.StateSpace:
@@ -61,27 +63,38 @@ class Stepper(nn.Module):
     """
 
     def __init__(self, approximator: Approximator, update_law: nn.Module, spr: ColumnFilter, friction: bool,
-                 v_c: float, v_s: float):
+                 v_c: float, v_s: float, limit: float | None, D_r: float):
         super().__init__()
         self.approximator, self.update_law, self.spr = approximator, update_law, spr
         self.friction, self.v_c, self.v_s = friction, v_c, v_s
+        self.saturates, self.limit, self.inv_D_r = limit is not None, float(limit or 0.0), 1.0 / D_r
 
     def apply_friction(self, x: torch.Tensor, v: torch.Tensor, b_res: torch.Tensor) -> None:
         """Add the friction of the step to the (stuck) next state ``x``, given the free velocity ``v``."""
         if self.friction:
             x.addmm_(residual_velocity(v, self.v_c, self.v_s), b_res)
 
+    def apply_actuator(self, xv: torch.Tensor, u_lin: torch.Tensor, nu_ad: torch.Tensor, adaptive: bool,
+                       deficit: torch.Tensor, b_d: torch.Tensor) -> None:
+        """Saturation :math:`\delta = g(u)` (eq. 33): record ``deficit = g(u) - u`` and add its effect."""
+        if self.saturates:
+            u = torch.sub(u_lin, nu_ad.unsqueeze(1), alpha=self.inv_D_r) if adaptive else u_lin
+            torch.sub(torch.clamp(u, -self.limit, self.limit), u, out=deficit)
+            xv.addmm_(deficit, b_d)
+
     def forward(self, k0: int, n: int, p0: int, adaptive: bool, M: torch.Tensor, E: list[torch.Tensor],
                 rows: list[torch.Tensor], X: list[torch.Tensor], Xv: list[torch.Tensor], v: list[torch.Tensor],
-                y_ad: list[torch.Tensor], sample: list[torch.Tensor], slots: list[list[torch.Tensor]],
+                y_ad: list[torch.Tensor], u_lin: list[torch.Tensor], deficit: list[torch.Tensor],
+                sample: list[torch.Tensor], slots: list[list[torch.Tensor]],
                 line_rows: list[torch.Tensor], S: list[torch.Tensor], d: int, n_slots: int,
-                W_hist: list[torch.Tensor], W: torch.Tensor, zf: torch.Tensor, b_nu: torch.Tensor,
-                b_res: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Samples ``k0 .. k0+n-1`` into history rows ``p0 ..``; returns the new ``(W, zf)``.
+                W_hist: list[torch.Tensor], params: list[torch.Tensor], zf: list[torch.Tensor], b_nu: torch.Tensor,
+                b_d: torch.Tensor, b_res: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Samples ``k0 .. k0+n-1`` into history rows ``p0 ..``; returns the new parameters and filter
+        states. The output weights after the sample in row ``p`` are written to ``W_hist[p]``.
 
         ``E`` holds the exogenous terms of these samples only.
 
-        Friction acts after ``nu_ad``, on the velocity that includes it.
+        The actuator and friction act after ``nu_ad``, friction on the velocity that includes both.
         """
         for i in range(n):
             k, p = k0 + i, p0 + i
@@ -89,14 +102,17 @@ class Stepper(nn.Module):
             row, slot = k % d, (k // d) % n_slots
             slots[row][slot].copy_(sample[p])
             if adaptive:
-                nu_ad, phi = self.approximator(line_rows[row] @ S[slot], W)
+                nu_ad, regressors = self.approximator(line_rows[row] @ S[slot], params)
                 Xv[p].addr_(nu_ad, b_nu)
+                self.apply_actuator(Xv[p], u_lin[p], nu_ad, True, deficit[p], b_d)
                 self.apply_friction(X[p], v[p], b_res)
-                W = self.update_law.step(W, y_ad[p], self.spr.output(zf), W_hist[p])
-                zf = self.spr.step(zf, phi)
+                reg_f = [self.spr.output(z) for z in zf]
+                params = self.update_law.step(params, y_ad[p], reg_f, W_hist[p])
+                zf = [self.spr.step(z, r) for z, r in zip(zf, regressors)]
             else:
+                self.apply_actuator(Xv[p], u_lin[p], u_lin[p][:, 0], False, deficit[p], b_d)
                 self.apply_friction(X[p], v[p], b_res)
-        return W, zf
+        return params, zf
 
 
 class AugmentedLoop(nn.Module):
@@ -126,18 +142,27 @@ class AugmentedLoop(nn.Module):
     dt : float
         Sample time (s).
     realign : bool
-        When the adaptive element switches on, set the model state to the measured output at
-        rest (:math:`x_m = [y, 0]`) and the compensator and filter states to zero, so that it
-        starts from :math:`\tilde y = 0`. While it is off, the model runs driven by
-        :math:`u_{lc}` and the weights are frozen.
+        When the adaptive element switches on, set the model state to its rest state with the
+        measured output (:math:`A_m x_m = 0`, :math:`C_m x_m = y`; :math:`[y, 0]` for eq. 55) and
+        the compensator and filter states to zero, so that it starts from :math:`\tilde y = 0`.
+        While it is off, the model runs driven by :math:`u_{lc}` and the weights are frozen.
+    limit : float or None
+        Actuator limit :math:`\delta_0` (V) of the saturation :math:`\delta = g(u)` (eq. 33);
+        ``None``: no limit. The limit is in software, so :math:`\hat g = g`.
+    hedge : bool
+        Control hedging (eqs. 36-37): feed :math:`u_h = u - \hat g(u)` into the plant model.
     """
 
     def __init__(self, plant: TorsionalPendulum, model: ct.StateSpace, controller: ct.StateSpace,
                  compensator: list[ct.StateSpace], spr: ct.StateSpace, features: DelayedIO,
-                 approximator: Approximator, update_law: SigmaModification, dt: float, realign: bool = True):
+                 approximator: Approximator, update_law: SigmaModification, dt: float, realign: bool = True,
+                 limit: float | None = None, hedge: bool = False):
         super().__init__()
         self.plant, self.features, self.approximator, self.update_law = plant, features, approximator, update_law
         self.dt, self.realign = float(dt), bool(realign)
+        if limit is not None and not limit > 0:
+            raise ValueError(f"actuator.limit={limit}: must be > 0 or null")
+        self.limit, self.hedge = limit, bool(hedge)
         self.r, self.D_r = relative_degree(model)
         self.spr = ColumnFilter(discretise(spr, dt))
         blocks = [plant.discrete(dt), discretise(controller, dt), discretise(model, dt),
@@ -148,10 +173,12 @@ class AugmentedLoop(nn.Module):
         i_om = plant.omega_index
         if sys.state_labels[i_om] != f"plant_x[{i_om}]":
             raise AssertionError("the plant's states must lead the fused state")
-        # row of the history: [x(k+1) | v(k+1) | outputs(k)], v the friction-free velocity of disk 3
+        # row of the history: [x(k+1) | v(k+1) | outputs(k) | deficit(k)], v the friction-free
+        # velocity of disk 3; the linear part writes 0 as deficit
         self.columns = {name: self.n_x + 1 + i for i, name in enumerate(self.outputs)}
         self.columns["u"] = self._state_slice(sys, "delay").start  # u(k) is the delay's next state
-        self.width = self.n_x + 1 + len(self.outputs)
+        self.width = self.n_x + 2 + len(self.outputs)
+        self.columns["deficit"] = self.width - 1
         # friction: x+ = x_free + f b_f with f = k (v - v_res); the term k v b_f (full stick) is
         # linear and folded into the matrices as x_free P, leaving -k v_res b_f per step
         g = float(sys.B[i_om, 1])
@@ -159,15 +186,20 @@ class AugmentedLoop(nn.Module):
         P = np.eye(self.n_x)
         if plant.has_friction:
             P[i_om] -= sys.B[:, 1] / g
+        ext = slice(N_NONLINEAR, None)
         for (lc, ad), s in fused.items():
             stuck = lambda Bt: np.hstack([Bt @ P, Bt[:, i_om:i_om + 1]])  # noqa: E731
-            self.register_buffer(f"M{lc}{ad}", torch.as_tensor(np.hstack([stuck(s.A.T), s.C.T])))
-            self.register_buffer(f"E{lc}{ad}", torch.as_tensor(np.hstack([stuck(s.B[:, 2:].T), s.D[:, 2:].T])))
+            row = lambda xv, out: np.hstack([xv, out, np.zeros((xv.shape[0], 1))])  # noqa: E731
+            self.register_buffer(f"M{lc}{ad}", torch.as_tensor(row(stuck(s.A.T), s.C.T)))
+            self.register_buffer(f"E{lc}{ad}", torch.as_tensor(row(stuck(s.B[:, ext].T), s.D[:, ext].T)))
         self.register_buffer("b_nu", torch.as_tensor(stuck(sys.B[:, :1].T)[0]))
         self.register_buffer("b_res", torch.as_tensor(sys.B[:, 1:2].T / g))
-        self.register_buffer("R", torch.as_tensor(self._realignment(sys, blocks[0])))
+        self.register_buffer("b_d", torch.as_tensor(stuck(sys.B[:, 2:3].T)))
+        self.plant_states, self.plant_output = blocks[0].nstates, blocks[0].C[0]
+        self.register_buffer("R", torch.as_tensor(self._realignment(sys, model, [c.name for c in compensator])))
         self.features_block = slice(self.n_x + 1, self.n_x + 1 + len(features.signals))
-        self.stepper = Stepper(approximator, update_law, self.spr, plant.has_friction, self.v_c, self.v_s)
+        self.stepper = Stepper(approximator, update_law, self.spr, plant.has_friction, self.v_c, self.v_s,
+                               limit, self.D_r)
         self.script = True
 
     def _compiled(self):
@@ -195,18 +227,19 @@ class AugmentedLoop(nn.Module):
             ct.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]], dt, inputs=["u"], outputs=["u_prev"], name="delay"),
             _static([[1.0, -1.0]], ["y_c", "y"], ["e"], "error", dt),
             _static([[1.0, -1.0]], ["y_m", "y"], ["ytilde"], "model_error", dt),
-            _static([[1.0, ad / self.D_r, -ad / self.D_r]], ["u_lc", "nu_dc", "nu_ad"], ["u"], "control", dt),
-            _static([[1.0]], ["u"], ["delta"], "actuator", dt),
-            _static([[1.0]], ["u_lc"], ["u_m"], "model_input", dt),
+            _static([[1.0, ad / self.D_r, -ad / self.D_r], [1.0, ad / self.D_r, 0.0]],
+                    ["u_lc", "nu_dc", "nu_ad"], ["u", "u_lin"], "control", dt),
+            _static([[1.0, 1.0]], ["u", "deficit"], ["delta"], "actuator", dt),
+            # hedge (36): u_m = u_lc - u_h, u_h = u - g(u) = -deficit
+            _static([[1.0, float(self.hedge)]], ["u_lc", "deficit"], ["u_m"], "model_input", dt),
             _static([[1.0]], ["unit"], ["one"], "bias", dt),
         ]
         first = self.features.signals  # handed to the features as one block
         outputs = first + [n for n in (*OUTPUTS, *x_m) if n not in first]
         sys = ct.interconnect(syslist, inplist=list(INPUTS), outlist=outputs, inputs=list(INPUTS),
                               outputs=outputs, dt=dt, check_unused=False)
-        nonlinear = sys.D[:, :2]
-        if np.any(nonlinear != 0):
-            raise AssertionError("recorded outputs must not feed through from nu_ad or f")
+        if np.any(sys.D[:, :N_NONLINEAR] != 0):
+            raise AssertionError("recorded outputs must not feed through from the nonlinear inputs")
         return sys
 
     @staticmethod
@@ -214,26 +247,35 @@ class AugmentedLoop(nn.Module):
         idx = [i for i, name in enumerate(sys.state_labels) if name.startswith(block + "_")]
         return slice(idx[0], idx[-1] + 1)
 
-    def _realignment(self, sys: ct.StateSpace, plant: ct.StateSpace) -> np.ndarray:
-        """``R`` with ``x <- x R^T`` putting the model at ``[y, 0]`` and the compensator at rest."""
+    def _realignment(self, sys: ct.StateSpace, model: ct.StateSpace, compensator: list[str]) -> np.ndarray:
+        """``R`` with ``x <- x R^T`` putting the model at rest with output y and the compensator at rest."""
+        rest = scipy.linalg.null_space(model.A)
+        gain = model.C[0] @ rest
+        if not self.realign:
+            return np.eye(sys.nstates)
+        if rest.size == 0 or np.allclose(gain, 0):
+            raise ValueError("adaptive.realign=true: the plant model has no rest state with nonzero output; "
+                             "set adaptive.realign=false")
+        x_eq = rest @ gain / (gain @ gain)  # A_m x_eq = 0, C_m x_eq = 1
         R = np.eye(sys.nstates)
         m = self._state_slice(sys, "model")
         R[m] = 0.0
-        R[m.start, :plant.nstates] = plant.C[0]
-        for name in ("comp_dc", "comp_ad"):
+        R[m, :self.plant_states] = np.outer(x_eq, self.plant_output)
+        for name in compensator:
             R[self._state_slice(sys, name)] = 0.0
         return R
 
     @torch.inference_mode()
     def run(self, t: torch.Tensor, y_c: torch.Tensor, V_d: torch.Tensor, linear_on: torch.Tensor,
             adaptive_on: torch.Tensor, batch: int = 1, record_every: int = 1, weights_every: int = 0,
-            progress=None) -> Trajectory:
+            progress=None, divergence_bound: float = float("inf"), stop=None) -> Trajectory:
         """Simulate the loop over the grid ``t`` (T,) with the exogenous signals given on it.
 
         ``linear_on`` and ``adaptive_on`` (T,) are the schedule. Returns every ``record_every``-th
         sample of each signal as (B, T_rec) numpy arrays, and with ``weights_every`` > 0 the weights
-        every that many samples. Members whose state stops being finite are reported as diverged;
-        the run stops early when all have.
+        every that many samples. A member diverges at its first sample with a signal that is not
+        finite or a state with ``|x| > divergence_bound``; the run stops early when all have, or
+        after the chunk of samples in which ``stop()`` (if given) first returns true.
         """
         dtype, device = self.b_nu.dtype, self.b_nu.device
         T, L, n_w = len(t), 1, self.approximator.n_basis
@@ -257,13 +299,17 @@ class AugmentedLoop(nn.Module):
         Xv = [row[:, :n_x + 1] for row in rows]
         v = [row[:, i_v:i_v + 1] for row in rows]
         y_ad = [row[:, i_yad:i_yad + 1] for row in rows]
+        u_lin = [row[:, self.columns["u_lin"]:self.columns["u_lin"] + 1] for row in rows]
+        deficit = [row[:, -1:] for row in rows]
         sample = [row[:, self.features_block] for row in rows]
         line = self.features.delay_line(self.dt, batch, dtype, device)
         # weights after sample in history row p live in W_hist[p]; row 0 carries them between chunks
         W_hist = torch.zeros(L + C, batch, n_w, dtype=dtype, device=device)
         W_rows = W_hist.unbind(0)
-        W, w_row = W_rows[0], [0] * (L + C)
-        zf = self.spr.initial(batch, n_w, dtype, device)
+        params = self.approximator.init_params(batch, dtype, device)
+        params[0] = W_rows[0].copy_(params[0])
+        w_row = [0] * (L + C)
+        zf = [self.spr.initial(p) for p in params]
         self.update_law.prepare(self.dt, batch)
         members = getattr(self.approximator, "members", 1)
         if members not in (1, batch):
@@ -284,10 +330,11 @@ class AugmentedLoop(nn.Module):
                 m = mode[s0]
                 if m & 1 and self.realign and s0 > 0 and not mode[s0 - 1] & 1:
                     X[s0 - k0].copy_(X[s0 - k0] @ self.R.T)
-                    zf.zero_()
-                W, zf = stepper(s0, s1 - s0, L + s0 - k0, bool(m & 1), M[m], E[s0:s1], rows, X, Xv, v, y_ad, sample,
-                                line.slots, line.rows, line.S, line.d, line.n_slots, W_rows, W, zf,
-                                self.b_nu, self.b_res)
+                    for z in zf:
+                        z.zero_()
+                params, zf = stepper(s0, s1 - s0, L + s0 - k0, bool(m & 1), M[m], E[s0:s1], rows, X, Xv, v, y_ad,
+                                     u_lin, deficit, sample, line.slots, line.rows, line.S, line.d, line.n_slots,
+                                     W_rows, params, zf, self.b_nu, self.b_d, self.b_res)
                 seg = range(L + s0 - k0, L + s1 - k0)
                 w_row[seg.start:seg.stop] = seg if m & 1 else [w_row[seg.start - 1]] * len(seg)
             r0, r1 = k0 // record_every, (k0 + n - 1) // record_every + 1
@@ -296,9 +343,9 @@ class AugmentedLoop(nn.Module):
             if weights_every:
                 ks = range(-(-k0 // weights_every) * weights_every, k0 + n, weights_every)
                 snapshots += [(k, W_hist[w_row[L + k - k0]].cpu().numpy()) for k in ks]
-            W_rows[0].copy_(W)
-            W, w_row = W_rows[0], [0] * (L + C)
-            bad = ~torch.isfinite(H[L:L + n]).all(2)
+            params[0] = W_rows[0].copy_(params[0])
+            w_row = [0] * (L + C)
+            bad = ~torch.isfinite(H[L:L + n]).all(2) | (H[L:L + n, :, :n_x].abs() > divergence_bound).any(2)
             if bad.any():
                 for b in (bad.any(0) & finite).nonzero().flatten().tolist():
                     t_div[b] = float(t[k0 + int(bad[:, b].nonzero()[0])])
@@ -309,15 +356,19 @@ class AugmentedLoop(nn.Module):
             H[:L] = H[L + n - L:L + n].clone()
             if progress is not None:
                 progress(k0 + n, T)
+            if stop is not None and stop():
+                T = k0 + n
+                break
         n_done = -(-T // record_every)
-        sig = {name: rec[:n_done, :, i].T.cpu().numpy() for i, name in enumerate([*self.outputs, "u"])}
+        sig = {name: rec[:n_done, :, i].T.cpu().numpy() for i, name in enumerate([*self.outputs, "deficit", "u"])}
         sig["w_norm"] = w_norm[:n_done].T.cpu().numpy()
         sig["t"] = t[:T:record_every].cpu().numpy()
         sig["y_c"] = y_c[:T:record_every].cpu().numpy()
         on = adaptive_on[:T:record_every].cpu().numpy()
         sig["nu_ad"] = np.where(on, sig["nu_dc"] - self.D_r * (sig["u"] - sig["u_lc"]), 0.0)
-        sig["delta"] = sig["u"].copy()
-        sig["u_h"] = np.zeros_like(sig["u"])
+        deficit = sig.pop("deficit")
+        sig["delta"] = sig["u"] + deficit
+        sig["u_h"] = -deficit if self.hedge else np.zeros_like(deficit)
         status = ["ok" if f else "diverged" for f in finite.tolist()]
         if not snapshots:
             return Trajectory(sig, status, t_div)
