@@ -62,8 +62,9 @@ class GaussianRBF(Approximator):
         Length of the feature vector.
     n_centers : int
         Number of neurons (paper: 78).
-    width : float
-        :math:`\sigma_k`, the same for every neuron (paper: :math:`\sqrt 5`).
+    width : float or sequence of float
+        :math:`\sigma_k`, the same for every neuron (paper: :math:`\sqrt 5`); one per batch
+        member if a sequence.
     grid_levels : int
         Number of levels on [-1, 1] per normalised coordinate.
     placement : {"random", "grid"}
@@ -83,19 +84,24 @@ class GaussianRBF(Approximator):
         if placement not in ("random", "grid"):
             raise ValueError(f"approximator.placement={placement!r}: allowed 'random', 'grid'")
         seeds = _seeds(seed)
+        widths = [float(width)] if isinstance(width, (int, float)) else [float(w) for w in width]
+        S = max(len(seeds), len(widths))
+        if {len(seeds), len(widths)} - {1, S}:
+            raise ValueError(f"approximator: {len(seeds)} seeds and {len(widths)} widths do not match")
         levels = torch.linspace(-1.0, 1.0, int(grid_levels), dtype=torch.float64)
         centers = torch.stack([levels[self._level_indices(placement, int(n_centers), n_eta, int(grid_levels), s)]
-                               for s in seeds])
+                               for s in seeds]).expand(S, -1, -1).clone()
         centers[:, :, 0] = 1.0
-        sigma = torch.full((int(n_centers),), float(width), dtype=torch.float64)
-        self.n_basis, self.members = int(n_centers), len(seeds)
-        self.batched = self.members > 1
-        M = (centers / sigma[:, None]).transpose(1, 2).contiguous()  # (S, n_eta, n_basis)
-        b = -(centers**2).sum(2) / (2 * sigma)  # (S, n_basis)
+        sigma = torch.tensor(widths, dtype=torch.float64).expand(S).reshape(S, 1, 1)  # (S, 1, 1)
+        self.n_basis, self.members = int(n_centers), S
+        self.batched = S > 1
+        M = (centers / sigma).transpose(1, 2).contiguous()  # (S, n_eta, n_basis)
+        b = -(centers**2).sum(2, keepdim=True).transpose(1, 2) / (2 * sigma)  # (S, 1, n_basis)
+        A2 = (-1.0 / (2 * sigma)).expand(S, n_eta, int(n_centers)).contiguous()  # (S, n_eta, n_basis)
         self.register_buffer("centers", centers if self.batched else centers[0])
         self.register_buffer("M", M if self.batched else M[0])
-        self.register_buffer("b", b.unsqueeze(1) if self.batched else b[0])
-        self.register_buffer("A2", (-1.0 / (2 * sigma)).expand(n_eta, -1).contiguous())
+        self.register_buffer("b", b if self.batched else b[0, 0])
+        self.register_buffer("A2", A2 if self.batched else A2[0])
 
     @staticmethod
     def _level_indices(placement: str, n: int, n_eta: int, levels: int, seed: int) -> torch.Tensor:
@@ -117,10 +123,9 @@ class GaussianRBF(Approximator):
     def basis(self, eta: torch.Tensor) -> torch.Tensor:
         """The basis functions :math:`\\phi(\\eta)` (B, n_basis)."""
         if self.batched:
-            arg = torch.baddbmm(self.b, eta.unsqueeze(1), self.M).squeeze(1)
-        else:
-            arg = torch.addmm(self.b, eta, self.M)
-        return arg.addmm_(eta * eta, self.A2).exp_()
+            e = eta.unsqueeze(1)
+            return torch.baddbmm(self.b, e, self.M).baddbmm_(e * e, self.A2).squeeze(1).exp_()
+        return torch.addmm(self.b, eta, self.M).addmm_(eta * eta, self.A2).exp_()
 
     def forward(self, eta: torch.Tensor, params: list[torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor]]:
         phi = self.basis(eta)

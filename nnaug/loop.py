@@ -22,7 +22,7 @@ from torch import nn
 from nnaug.approximators import Approximator
 from nnaug.features import DelayedIO
 from nnaug.linear import ColumnFilter, discretise, nominal_loop, relative_degree
-from nnaug.plant import TorsionalPendulum, residual_velocity
+from nnaug.plant import TorsionalPendulum, residual_velocity, residual_velocity_batched
 from nnaug.update_laws import SigmaModification
 
 log = logging.getLogger(__name__)
@@ -63,15 +63,20 @@ class Stepper(nn.Module):
     """
 
     def __init__(self, approximator: Approximator, update_law: nn.Module, spr: ColumnFilter, friction: bool,
-                 v_c: float, v_s: float, limit: float | None, D_r: float):
+                 v_c: np.ndarray, v_s: np.ndarray, limit: float | None, D_r: float):
         super().__init__()
         self.approximator, self.update_law, self.spr = approximator, update_law, spr
-        self.friction, self.v_c, self.v_s = friction, v_c, v_s
+        self.friction, self.v_c, self.v_s = friction, float(v_c.flat[0]), float(v_s.flat[0])
+        self.friction_batched = v_c.size > 1  # per-member levels
+        self.register_buffer("v_c_t", torch.as_tensor(v_c, dtype=torch.float64).reshape(-1, 1))
+        self.register_buffer("v_s_t", torch.as_tensor(v_s, dtype=torch.float64).reshape(-1, 1))
         self.saturates, self.limit, self.inv_D_r = limit is not None, float(limit or 0.0), 1.0 / D_r
 
     def apply_friction(self, x: torch.Tensor, v: torch.Tensor, b_res: torch.Tensor) -> None:
         """Add the friction of the step to the (stuck) next state ``x``, given the free velocity ``v``."""
-        if self.friction:
+        if self.friction_batched:
+            x.addmm_(residual_velocity_batched(v, self.v_c_t, self.v_s_t), b_res)
+        elif self.friction:
             x.addmm_(residual_velocity(v, self.v_c, self.v_s), b_res)
 
     def apply_actuator(self, xv: torch.Tensor, u_lin: torch.Tensor, nu_ad: torch.Tensor, adaptive: bool,
@@ -83,7 +88,7 @@ class Stepper(nn.Module):
             xv.addmm_(deficit, b_d)
 
     def forward(self, k0: int, n: int, p0: int, adaptive: bool, M: torch.Tensor, E: list[torch.Tensor],
-                rows: list[torch.Tensor], X: list[torch.Tensor], Xv: list[torch.Tensor], v: list[torch.Tensor],
+                E_vd: list[torch.Tensor], gain_m1: torch.Tensor, rows: list[torch.Tensor], X: list[torch.Tensor], Xv: list[torch.Tensor], v: list[torch.Tensor],
                 y_ad: list[torch.Tensor], u_lin: list[torch.Tensor], deficit: list[torch.Tensor],
                 sample: list[torch.Tensor], slots: list[list[torch.Tensor]],
                 line_rows: list[torch.Tensor], S: list[torch.Tensor], d: int, n_slots: int,
@@ -92,13 +97,16 @@ class Stepper(nn.Module):
         """Samples ``k0 .. k0+n-1`` into history rows ``p0 ..``; returns the new parameters and filter
         states. The output weights after the sample in row ``p`` are written to ``W_hist[p]``.
 
-        ``E`` holds the exogenous terms of these samples only.
+        ``E`` holds the exogenous terms of these samples only; when ``E_vd`` is not empty, member
+        ``b`` gets ``gain_m1[b]`` times more of the disturbance's share ``E_vd``.
 
         The actuator and friction act after ``nu_ad``, friction on the velocity that includes both.
         """
         for i in range(n):
             k, p = k0 + i, p0 + i
             torch.addmm(E[i], X[p - 1], M, out=rows[p])
+            if len(E_vd) > 0:
+                rows[p].addr_(gain_m1, E_vd[i])
             row, slot = k % d, (k // d) % n_slots
             slots[row][slot].copy_(sample[p])
             if adaptive:
@@ -268,7 +276,8 @@ class AugmentedLoop(nn.Module):
     @torch.inference_mode()
     def run(self, t: torch.Tensor, y_c: torch.Tensor, V_d: torch.Tensor, linear_on: torch.Tensor,
             adaptive_on: torch.Tensor, batch: int = 1, record_every: int = 1, weights_every: int = 0,
-            progress=None, divergence_bound: float = float("inf"), stop=None) -> Trajectory:
+            progress=None, divergence_bound: float = float("inf"), stop=None,
+            V_d_gain: torch.Tensor | None = None) -> Trajectory:
         """Simulate the loop over the grid ``t`` (T,) with the exogenous signals given on it.
 
         ``linear_on`` and ``adaptive_on`` (T,) are the schedule. Returns every ``record_every``-th
@@ -276,6 +285,7 @@ class AugmentedLoop(nn.Module):
         every that many samples. A member diverges at its first sample with a signal that is not
         finite or a state with ``|x| > divergence_bound``; the run stops early when all have, or
         after the chunk of samples in which ``stop()`` (if given) first returns true.
+        ``V_d_gain`` (B,) scales the disturbance of each member.
         """
         dtype, device = self.b_nu.dtype, self.b_nu.device
         T, L, n_w = len(t), 1, self.approximator.n_basis
@@ -284,13 +294,17 @@ class AugmentedLoop(nn.Module):
         ext = torch.stack([y_c, V_d, torch.ones_like(t)], 1).to(dtype=dtype, device=device)
         mode = (linear_on.long() * 2 + adaptive_on.long()).tolist()
         E = torch.empty(T, self.width, dtype=dtype, device=device)
+        E_vd = torch.empty(T if V_d_gain is not None else 0, self.width, dtype=dtype, device=device)
         M = {}
         for lc in (0, 1):
             for ad in (0, 1):
                 mask = torch.tensor([m == 2 * lc + ad for m in mode], device=device)
                 E[mask] = ext[mask] @ getattr(self, f"E{lc}{ad}")
+                if V_d_gain is not None:  # the disturbance's share, scaled per member by gain - 1
+                    E_vd[mask] = ext[mask, 1:2] * getattr(self, f"E{lc}{ad}")[1]
                 M[2 * lc + ad] = getattr(self, f"M{lc}{ad}")
-        E = list(E.unbind(0))
+        E, E_vd = list(E.unbind(0)), list(E_vd.unbind(0))
+        gain_m1 = (torch.zeros(batch) if V_d_gain is None else V_d_gain - 1).to(dtype=dtype, device=device)
 
         H = torch.zeros(L + C, batch, self.width, dtype=dtype, device=device)
         rows = H.unbind(0)
@@ -311,9 +325,10 @@ class AugmentedLoop(nn.Module):
         w_row = [0] * (L + C)
         zf = [self.spr.initial(p) for p in params]
         self.update_law.prepare(self.dt, batch)
-        members = getattr(self.approximator, "members", 1)
-        if members not in (1, batch):
-            raise ValueError(f"approximator: {members} members (seeds) for a batch of {batch}")
+        for part in ("approximator", "plant"):
+            members = getattr(self, part).members
+            if members not in (1, batch):
+                raise ValueError(f"{part}: {members} per-member values for a batch of {batch}")
         stepper = self._compiled()
 
         n_rec = -(-T // record_every)
@@ -332,7 +347,8 @@ class AugmentedLoop(nn.Module):
                     X[s0 - k0].copy_(X[s0 - k0] @ self.R.T)
                     for z in zf:
                         z.zero_()
-                params, zf = stepper(s0, s1 - s0, L + s0 - k0, bool(m & 1), M[m], E[s0:s1], rows, X, Xv, v, y_ad,
+                params, zf = stepper(s0, s1 - s0, L + s0 - k0, bool(m & 1), M[m], E[s0:s1], E_vd[s0:s1], gain_m1,
+                                     rows, X, Xv, v, y_ad,
                                      u_lin, deficit, sample, line.slots, line.rows, line.S, line.d, line.n_slots,
                                      W_rows, params, zf, self.b_nu, self.b_d, self.b_res)
                 seg = range(L + s0 - k0, L + s1 - k0)

@@ -30,6 +30,11 @@ def residual_velocity(v: torch.Tensor, v_c: float, v_s: float) -> torch.Tensor:
     return F.hardshrink(F.softshrink(v, v_c), v_s - v_c)
 
 
+def residual_velocity_batched(v: torch.Tensor, v_c: torch.Tensor, v_s: torch.Tensor) -> torch.Tensor:
+    """:func:`residual_velocity` with per-member levels ``v_c``, ``v_s`` (B, 1)."""
+    return torch.where(v.abs() > v_s, v - v_c * torch.sign(v), torch.zeros_like(v))
+
+
 class TorsionalPendulum(nn.Module):
     r"""Plant (53): a chain disk 1 –K– disk 2 –K– disk 3.
 
@@ -51,8 +56,9 @@ class TorsionalPendulum(nn.Module):
         Shaft stiffness (N·m/rad) and viscous damping of each disk (N·m·s/rad).
     K_vt, K_d : float
         Control and disturbance gains (N·m/V).
-    coulomb, stiction : float
-        Sliding and static friction levels on disk 3 (N·m), ``stiction >= coulomb``.
+    coulomb, stiction : float or sequence of float
+        Sliding and static friction levels on disk 3 (N·m), ``stiction >= coulomb``; one value
+        per batch member if sequences.
     output_disk : int
         Regulated output: 3 (collocated) or 2 (middle disk).
     integrator : {"rk4", "zoh"}
@@ -67,8 +73,8 @@ class TorsionalPendulum(nn.Module):
         B: float = 0.0018540,
         K_vt: float = 0.42,
         K_d: float = 0.05,
-        coulomb: float = 0.006,
-        stiction: float = 0.008,
+        coulomb: float | Sequence[float] = 0.006,
+        stiction: float | Sequence[float] = 0.008,
         output_disk: int = 3,
         integrator: str = "rk4",
     ):
@@ -76,15 +82,20 @@ class TorsionalPendulum(nn.Module):
         J = [float(J)] * 3 if np.isscalar(J) else [float(j) for j in J]
         self.J, self.K, self.B = J, float(K), float(B)
         self.K_vt, self.K_d = float(K_vt), float(K_d)
-        self.coulomb, self.stiction = float(coulomb), float(stiction)
-        if not 0.0 <= self.coulomb <= self.stiction:
+        self.coulomb, self.stiction = np.broadcast_arrays(np.asarray(coulomb, float), np.asarray(stiction, float))
+        if self.coulomb.ndim > 1 or not (0.0 <= self.coulomb).all() or not (self.coulomb <= self.stiction).all():
             raise ValueError(f"plant.stiction={stiction}, plant.coulomb={coulomb}: need 0 <= coulomb <= stiction")
         self.output_disk = int(output_disk)
         self.integrator = integrator
 
     @property
     def has_friction(self) -> bool:
-        return self.stiction > 0.0  # stiction >= coulomb >= 0
+        return bool((self.stiction > 0.0).any())  # stiction >= coulomb >= 0
+
+    @property
+    def members(self) -> int:
+        """Batch members with their own friction levels (1: all share them)."""
+        return self.coulomb.size
 
     #: index of disk 3's velocity in the state, where friction acts
     omega_index = 5
