@@ -30,7 +30,7 @@ def measure(batch: int, steps: int, dtype: str, device: str, vary: str, record_e
     columns = {"update_law.gamma": [50.0 + 100.0 * b / max(batch - 1, 1) for b in range(batch)]} if vary == "gamma" \
         else {"seed": list(range(batch))} if vary == "seed" else {}
     cfg = apply(cfg, columns)
-    torch.set_num_threads(torch.get_num_threads() if batch > 16 else 1)
+    torch.set_num_threads(cfg.sim.threads)
     loop = build_loop(cfg)
     loop.script = script
     scenario = __import__("hydra.utils", fromlist=["instantiate"]).instantiate(cfg.scenario)

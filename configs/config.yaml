@@ -20,18 +20,39 @@ sim:
   t_final: 45.0      # length of the run (s)
   dtype: float64     # float64 | float32
   device: cpu
+  batch: 1          # members simulated at once; set by batch.values when it is given
+  record_every: 1    # record every n-th sample (memory of large batches)
   threads: 1         # torch intra-op threads; 1 is fastest for a single run
+  divergence_bound: 1.0e+6  # a member diverges once |x| of any loop state exceeds this (SI units); null: only NaN/Inf
+
+batch:               # per-member values in one process, e.g. '+batch.values={update_law.gamma: [50, 100]}'
+  mode: grid         # grid: every combination | zip: the lists side by side
+  values: {}         # key: list, "range(a, b[, step])", "linspace(a, b, n)" or "logspace(a, b, n)"
+  rank_by: rms_y_ynom  # metric that ranks the members in metrics.json's "best" (smaller is better)
+  rank_phase: null   # phase of that metric; null: the scenario's last phase
+  best: 5            # members listed in "best"
+
+actuator:
+  limit: null        # control limit delta_0 (V) of the saturation delta = g(u) (eq. 33); null: none
+
+hedge:
+  enabled: false     # control hedging (eqs. 36-37): u_h = u - g(u) into the plant model only
 
 adaptive:
   enabled: true      # false: the linear controller alone, no u_ad at all
   realign: true      # at switch-on, model state := [y, 0], compensator and filter at rest
 
+checks:              # design checks before every run (nnaug.checks; alone: `nnaug-check`)
+  strict: true       # a failed hard check stops the run (exit 2); false: reported, and the run goes on
+  r: 2               # relative degree r the design assumes (Assumption 1): model, compensator and T(s) are checked against it
+
 baseline: true       # with the adaptive element on, also run the linear controller alone for comparison
 metrics:
   frequencies: []    # rad/s: amplitude of y at each, per phase
 
-tensorboard:
+tensorboard:          # <run dir>/tb; `tensorboard --logdir runs` (README: TensorBoard)
   every: 0.01        # seconds of simulated time between logged scalars
+  weights_every: 0.1 # seconds of simulated time between histograms of the weights W; 0: none
 
 hydra:
   run:
@@ -39,3 +60,6 @@ hydra:
   sweep:
     dir: runs/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}
+  callbacks:
+    summary:         # <sweep dir>/summary.csv when a multirun ends: one row a run, its overrides and metrics
+      _target_: nnaug.callbacks.SweepSummary

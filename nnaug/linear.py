@@ -23,6 +23,32 @@ def plant_model(K_n: float = 13.49, c: float = 0.1786) -> ct.StateSpace:
     return ct.ss(A, B, C, 0, inputs=["u_m"], outputs=["y_m", "x_m[0]", "x_m[1]"], name="model")
 
 
+def middle_disk_model(J: float = 0.010381, K: float = 2.6574, B: float = 0.0018540, K_vt: float = 0.42) -> ct.StateSpace:
+    r"""Plant model of the middle disk (Fig. 12): the chain (53) with the shaft between disks 1 and 2 rigid.
+
+    Disks 1 and 2 move as one body :math:`\theta_2` (inertia :math:`2J`, damping :math:`2B`), joined
+    by one shaft :math:`K` to the driven disk 3 (:math:`J`, :math:`B`); the model assumes three equal
+    disks, so an increased :math:`J_3` of the true plant is modelling error. In the state
+    :math:`x_m = [\theta_2, \dot\theta_2, \varphi, \dot\varphi]`, with :math:`\varphi = \theta_3 - \theta_2`
+    the twist of the shaft, the equal damping per inertia decouples the twist:
+
+    .. math::
+        2J\ddot\theta_2 + 2B\dot\theta_2 = K\varphi, \qquad
+        J\ddot\varphi + B\dot\varphi + \tfrac32 K\varphi = K_{vt}\,u
+
+        \frac{y_m}{u} = \frac{K K_{vt}/(2J^2)}{s\,(s + B/J)\,(s^2 + (B/J)\,s + 3K/(2J))}
+
+    Relative degree 4 with :math:`D_r = K K_{vt}/(2J^2)`; the low-frequency part is the collocated
+    model (55), :math:`K_n = K_{vt}/(3J)`, :math:`c = B/J`. Every rest state is :math:`[y, 0, 0, 0]`.
+    Outputs ``y_m`` and ``x_m[0]`` … ``x_m[3]``, input ``u_m``.
+    """
+    c, w2 = B / J, 1.5 * K / J
+    A = [[0.0, 1.0, 0.0, 0.0], [0.0, -c, K / (2 * J), 0.0], [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, -w2, -c]]
+    Bm = [[0.0], [0.0], [0.0], [K_vt / J]]
+    C = np.vstack([np.eye(4)[:1], np.eye(4)])
+    return ct.ss(A, Bm, C, 0, inputs=["u_m"], outputs=["y_m"] + [f"x_m[{i}]" for i in range(4)], name="model")
+
+
 def relative_degree(sys: ct.StateSpace) -> tuple[int, float]:
     r"""Relative degree :math:`r` and :math:`D_r = C A^{r-1} B` of a SISO model (eq. 6)."""
     C, A, B = sys.C[:1], sys.A, sys.B[:, :1]
@@ -38,6 +64,49 @@ def relative_degree(sys: ct.StateSpace) -> tuple[int, float]:
 def lead_controller(K1: float = 0.67, a1: float = 4.8, b1: float = 0.1786) -> ct.StateSpace:
     r"""Lead compensator (57), :math:`u_{lc} = K_1 (s+b_1)/(s+a_1)\,e`."""
     return ct.tf2ss(ct.tf([K1, K1 * b1], [1.0, a1]), inputs=["e"], outputs=["u_lc"], name="lead")
+
+
+def integral_controller(K1: float = 6.6282, a1: float = 41.635, b1: float = 0.1786, K_i: float = 1.5) -> ct.StateSpace:
+    r"""Lead/lag compensator with integral action (the Fig. 6 comparison).
+
+    .. math::
+        u_{lc} = K_1 \frac{s+b_1}{s+a_1}\Big(1 + \frac{K_i}{s}\Big) e
+               = K_1 \frac{(s+b_1)(s+K_i)}{s\,(s+a_1)}\, e
+
+    The lead (57) times a PI lag: the pole at zero removes the steady-state error, :math:`K_i` is the
+    integral gain (the PI zero). With :math:`b_1 = c` cancelling the model pole, the loop on the model
+    (55) is :math:`K_1 K_n (s+K_i)/(s^2 (s+a_1))`, whose crossover :math:`\omega_c` and phase margin
+    fix :math:`a_1 = \omega_c/\tan(\arctan(\omega_c/K_i) - \mathrm{PM})` and
+    :math:`K_1 = \omega_c^2 |j\omega_c + a_1| / (K_n |j\omega_c + K_i|)`; the defaults are
+    :math:`\omega_c = 2.5` rad/s, PM = 55.6° at :math:`K_i = 1.5` (the paper's figures).
+    """
+    return ct.tf2ss(ct.tf([K1, K1 * (b1 + K_i), K1 * b1 * K_i], [1.0, a1, 0.0]), inputs=["e"], outputs=["u_lc"],
+                    name="integral")
+
+
+def lqg_controller(model: ct.StateSpace, q_y: float = 30.0, q_dy: float = 30.0, rho: float = 1.0, w: float = 1.0,
+                   v: float = 1.0) -> ct.StateSpace:
+    r"""LQG controller (7) designed on the plant model (python-control ``lqr`` and ``lqe``).
+
+    The regulator gain :math:`K` minimises :math:`\int q_y y_m^2 + q_{\dot y}\dot y_m^2 + \rho u^2\,dt`
+    (:math:`Q = q_y C_m^T C_m + q_{\dot y} (C_m A_m)^T C_m A_m`, :math:`R = \rho`); the Kalman gain
+    :math:`L` takes process noise of intensity :math:`w` entering with the control (:math:`G = B_m`) and
+    measurement noise of intensity :math:`v`. Fed with :math:`-e = y - y_c` in place of :math:`y`:
+
+    .. math::
+        \dot{\hat x} = (A_m - B_m K - L C_m)\,\hat x - L\,e, \qquad u_{lc} = -K \hat x
+
+    i.e. :math:`A_c = A_m - B_m K - L C_m`, :math:`B_c = -L`, :math:`C_c = -K`, :math:`D_c = 0`. This
+    regulates the error: the model is type 1 (a pole at zero), so for a constant :math:`y_c` the
+    shifted state :math:`x_m - x_{eq} y_c` (:math:`A_m x_{eq} = 0`, :math:`C_m x_{eq} = 1`, reached with
+    :math:`u = 0`) obeys the same dynamics with output :math:`-e`, and the LQG regulator of it drives
+    :math:`e \to 0`: piecewise-constant commands are tracked without steady-state error.
+    """
+    A, B, C = model.A, model.B, model.C[:1]
+    CA = C @ A
+    K, _, _ = ct.lqr(A, B, q_y * C.T @ C + q_dy * CA.T @ CA, [[rho]])
+    L, _, _ = ct.lqe(A, B, C, [[w]], [[v]])
+    return ct.ss(A - B @ K - L @ C, -L, -K, 0, inputs=["e"], outputs=["u_lc"], name="lqg")
 
 
 def error_compensator(
@@ -89,9 +158,9 @@ class ColumnFilter(nn.Module):
         if np.any(D != 0):
             raise ValueError(f"{sys.name}: the filter must be strictly proper")
         self.order = A.shape[0]
-        if self.order == 1:
-            self.a, self.b = float(A[0, 0]), float(B[0, 0] * C[0, 0])
-            self.unit_gain = abs(self.a + self.b - 1.0) < 1e-12  # then z+ = z + b (u - z)
+        first = self.order == 1  # the attributes exist for every order, so that TorchScript compiles step()
+        self.a, self.b = (float(A[0, 0]), float(B[0, 0] * C[0, 0])) if first else (0.0, 0.0)
+        self.unit_gain = first and abs(self.a + self.b - 1.0) < 1e-12  # then z+ = z + b (u - z)
         for name, value in zip("ABC", (A, B, C)):
             self.register_buffer(name, torch.as_tensor(value))
 

@@ -81,7 +81,7 @@ class Stepper(nn.Module):
 
     def apply_actuator(self, xv: torch.Tensor, u_lin: torch.Tensor, nu_ad: torch.Tensor, adaptive: bool,
                        deficit: torch.Tensor, b_d: torch.Tensor) -> None:
-        """Saturation :math:`\delta = g(u)` (eq. 33): record ``deficit = g(u) - u`` and add its effect."""
+        r"""Saturation :math:`\delta = g(u)` (eq. 33): record ``deficit = g(u) - u`` and add its effect."""
         if self.saturates:
             u = torch.sub(u_lin, nu_ad.unsqueeze(1), alpha=self.inv_D_r) if adaptive else u_lin
             torch.sub(torch.clamp(u, -self.limit, self.limit), u, out=deficit)
@@ -219,7 +219,8 @@ class AugmentedLoop(nn.Module):
                 warnings.simplefilter("ignore", DeprecationWarning)
                 return torch.jit.script(self.stepper)
         except Exception as err:  # a user's part that TorchScript cannot compile still runs
-            log.warning("running the loop uncompiled: TorchScript failed (%s)", str(err).splitlines()[0])
+            reason = next((line.strip() for line in str(err).splitlines() if line.strip()), type(err).__name__)
+            log.warning("running the loop uncompiled: TorchScript failed (%s)", reason)
             return self.stepper
 
     def _fuse(self, blocks, lc: int, ad: int) -> ct.StateSpace:
@@ -330,6 +331,7 @@ class AugmentedLoop(nn.Module):
             if members not in (1, batch):
                 raise ValueError(f"{part}: {members} per-member values for a batch of {batch}")
         stepper = self._compiled()
+        flush = torch.set_flush_denormal(True)  # subnormal floats (far RBF tails) slow every op 2-10x
 
         n_rec = -(-T // record_every)
         cols = torch.tensor([*range(n_x + 1, self.width), self.columns["u"]], device=device)
@@ -375,6 +377,8 @@ class AugmentedLoop(nn.Module):
             if stop is not None and stop():
                 T = k0 + n
                 break
+        if flush:
+            torch.set_flush_denormal(False)
         n_done = -(-T // record_every)
         sig = {name: rec[:n_done, :, i].T.cpu().numpy() for i, name in enumerate([*self.outputs, "deficit", "u"])}
         sig["w_norm"] = w_norm[:n_done].T.cpu().numpy()

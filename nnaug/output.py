@@ -1,7 +1,10 @@
-"""What a run writes in its directory: trajectory.npz, metrics.json, tb/ and plots/."""
+"""What a run writes in its directory (trajectory.npz, metrics.json, tb/ and plots/) and a sweep at its root
+(summary.csv)."""
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import math
 import os
@@ -46,3 +49,14 @@ def _strict(x):
 
 def save_json(path: Path, data: dict) -> None:
     _atomic(path, lambda f: f.write(json.dumps(_strict(data), indent=2, allow_nan=False).encode()))
+
+
+def save_csv(path: Path, rows: list[dict]) -> None:
+    """Rows of a table as CSV, one column per key in the order keys first appear; a key a row lacks, or a
+    ``None``, is an empty cell."""
+    columns = list(dict.fromkeys(k for row in rows for k in row))
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    _atomic(path, lambda f: f.write(text.getvalue().encode()))

@@ -186,8 +186,8 @@ class Projection(UpdateLaw):
         \quad\text{if } f > 0 \text{ and } y^T\nabla f > 0, \text{ else } y.
 
     In discrete time a step can still leave the ball by :math:`O(dt)`; the step is then scaled
-    back radially onto :math:`\|\theta\| = \theta_{max}`, so the bound holds at every sample
-    exactly, whatever the gains. Norms are per batch member over each parameter.
+    back radially onto :math:`\|\theta\| = (1 - 10^{-6})\,\theta_{max}`, so the bound holds at
+    every sample exactly, rounding included, whatever the gains. Norms are per batch member over each parameter.
 
     Parameters
     ----------
@@ -223,7 +223,8 @@ class Projection(UpdateLaw):
             y = y - torch.where(active, f * outward / sq.clamp_min(1e-300), torch.zeros_like(f)) * flat_p
             nxt = flat_p + (self.gains(i) * self.dt) * y
             norm = torch.linalg.vector_norm(nxt, dim=1, keepdim=True)
-            nxt = nxt * torch.clamp(bound / norm.clamp_min(1e-300), max=1.0)
+            # onto a hair inside the bound, so that rounding cannot leave it
+            nxt = nxt * torch.where(norm > bound, (1.0 - 1e-6) * bound / norm, torch.ones_like(norm))
             target = out if i == 0 else p
             new.append(target.copy_(nxt.view(p.shape)))
         return new

@@ -110,3 +110,131 @@ def hydra_compose(overrides=(), config_name="config"):
 
     with initialize_config_dir(config_dir=nnaug.app.config_dir(), version_base="1.3"):
         yield compose(config_name=config_name, overrides=list(overrides))
+
+
+# ----------------------------------------------------------------------------------------------
+# the adaptive path written out from the equations, one member, numpy: features, approximators,
+# update laws, SPR filter
+
+
+def eta_from_signals(sig: dict, features: DelayedIO, dt: float = DT) -> np.ndarray:
+    """eta(k) (T, n_eta) = [1, x_m/s, u(k-1-i d)/s_u, y(k-i d)/s_y] from recorded signals (zero before the start)."""
+    T = len(sig["t"])
+    d = round(features.delay / dt)
+
+    def lagged(x, lag):
+        out = np.zeros(T)
+        out[lag:] = x[:T - lag]
+        return out
+
+    cols = [np.ones(T)] if features.bias else []
+    cols += [sig[f"x_m[{i}]"] / s for i, s in enumerate(features.scale_x_m)]
+    cols += [lagged(sig["u"], 1 + i * d) / features.scale_u for i in range(features.n_u)]
+    cols += [lagged(sig["y"], i * d) / features.scale_y for i in range(features.n_y)]
+    return np.stack(cols, 1)
+
+
+def naive_rbf(centers: np.ndarray, width: float):
+    """eta -> (nu, [phi]) of W^T phi, phi_k = exp(-|eta - c_k|^2 / (2 width))."""
+    def forward(eta, params):
+        phi = np.exp(-((eta[None, :] - centers) ** 2).sum(1) / (2 * width))
+        return float(params[0] @ phi), [phi]
+    return forward
+
+
+def naive_single_hidden_layer(activation: str = "sigmoid", slope: float = 1.0, bias_unit: float = 1.0):
+    """eta -> (nu, [rho_W, rho_V]) of W^T sigma(V^T eta), with rho_W = sigma - sigma' V^T eta, rho_V = eta (W^T sigma')."""
+    def forward(eta, params):
+        W, V = params
+        z = eta @ V
+        if activation == "sigmoid":
+            s = 1.0 / (1.0 + np.exp(-slope * z))
+            ds = slope * s * (1.0 - s)
+        else:
+            s = np.tanh(slope * z)
+            ds = slope * (1.0 - s**2)
+        sigma = np.concatenate([[bias_unit], s])
+        return float(W @ sigma), [sigma - np.concatenate([[0.0], ds * z]), np.outer(eta, W[1:] * ds)]
+    return forward
+
+
+def naive_sigma_mod(gamma, sigma, gamma_v=None, dt=DT):
+    """(params, y_ad, reg_f) -> params: theta+ = a theta - (1 - a)/sigma y_ad rho_f, a = exp(-Gamma sigma dt)."""
+    gains = [gamma, gamma if gamma_v is None else gamma_v]
+
+    def step(params, y, reg_f):
+        out = []
+        for i, (p, r) in enumerate(zip(params, reg_f)):
+            a = np.exp(-gains[min(i, 1)] * sigma * dt)
+            out.append(a * p - (1 - a) / sigma * y * r)
+        return out
+    return step
+
+
+def naive_e_mod(gamma, sigma, gamma_v=None, dt=DT):
+    """theta' = -Gamma (y rho + sigma |y| theta) over one step with y held: sigma-mod with sigma |y|."""
+    gains = [gamma, gamma if gamma_v is None else gamma_v]
+
+    def step(params, y, reg_f):
+        out = []
+        for i, (p, r) in enumerate(zip(params, reg_f)):
+            g, leak = gains[min(i, 1)], sigma * abs(y)
+            if leak == 0:
+                out.append(p - g * dt * y * r)
+            else:
+                a = np.exp(-g * leak * dt)
+                out.append(a * p - (1 - a) / leak * y * r)
+        return out
+    return step
+
+
+def naive_projection_step(theta, y_ad, rho, gdt, bound, eps):
+    """theta + Gamma dt Proj(theta, -y_ad rho), scaled back just inside the ball if outside; one member, flat.
+
+    Proj(theta, y) = y - f theta theta^T y / |theta|^2 where f = ((1+eps)|theta|^2 - bound^2)/(eps bound^2) > 0
+    and y^T theta > 0, else y (the Pomet-Praly projection: grad f is along theta).
+    """
+    y = -y_ad * rho
+    sq = float(theta @ theta)
+    f = ((1 + eps) * sq - bound**2) / (eps * bound**2)
+    if f > 0 and float(y @ theta) > 0:
+        y = y - f * float(theta @ y) / sq * theta
+    nxt = theta + gdt * y
+    norm = float(np.sqrt(nxt @ nxt))
+    return nxt * (1 - 1e-6) * bound / norm if norm > bound else nxt  # a hair inside, as the law does
+
+
+def naive_projection(gamma, w_max, gamma_v=None, v_max=None, epsilon=0.1, dt=DT):
+    gains = [gamma, gamma if gamma_v is None else gamma_v]
+    bounds = [w_max, w_max if v_max is None else v_max]
+
+    def step(params, y, reg_f):
+        return [naive_projection_step(p.ravel(), y, r.ravel(), gains[min(i, 1)] * dt, bounds[min(i, 1)],
+                                      epsilon).reshape(p.shape)
+                for i, (p, r) in enumerate(zip(params, reg_f))]
+    return step
+
+
+def rebuild_adaptive_path(sig, eta, on, forward, law, params0, spr_T=(1.0, 1.0), dt=DT, realign=True):
+    """nu_ad(k) and ||W(k+1)|| of one member from its recorded signals and the equations.
+
+    At each sample with the element on: ``nu, rho = forward(eta(k), theta)``, ``theta = law(theta, y_ad(k),
+    rho_f(k))`` with ``rho_f = T^-1(s) rho`` sampled (python-control's c2d; its output at k sees rho up to
+    k - 1), restarted from rest at each switch-on when realigning. The parameters are frozen while off.
+    """
+    sysd = ct.c2d(spr_filter(spr_T), dt, "zoh")
+    A, Bf, C = (np.asarray(m, dtype=float) for m in (sysd.A, sysd.B, sysd.C))
+    params = [np.array(p, dtype=float) for p in params0]
+    z = [np.zeros((A.shape[0],) + p.shape) for p in params]
+    T = len(on)
+    nu, w_norm = np.zeros(T), np.zeros(T)
+    for k in range(T):
+        if on[k]:
+            if realign and k > 0 and not on[k - 1]:
+                z = [np.zeros_like(zi) for zi in z]
+            nu[k], rho = forward(eta[k], params)
+            rho_f = [np.tensordot(C[0], zi, axes=1) for zi in z]
+            params = law(params, float(sig["y_ad"][k]), rho_f)
+            z = [np.tensordot(A, zi, axes=1) + Bf[:, 0].reshape((-1,) + (1,) * r.ndim) * r for zi, r in zip(z, rho)]
+        w_norm[k] = np.linalg.norm(params[0])
+    return nu, w_norm

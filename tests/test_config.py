@@ -131,3 +131,24 @@ def test_fig6_scenario_is_design_section_4(compose_cfg):
     np.testing.assert_allclose(s["y_c"].numpy(), np.where(np.mod(tn, 10) < 5, math.radians(20), 0.0), rtol=1e-7)
     np.testing.assert_array_equal(s["V_d"].numpy(), 0.0)
     assert s["linear_on"].all() and s["adaptive_on"].all()
+
+
+@pytest.mark.parametrize("overrides, check", [
+    (["approximator=shl", "approximator.n_hidden=7", "approximator.activation=tanh"],
+     lambda a, law: a.n_basis == 8 and a.tanh and a.V0.shape == (1, 12, 7)),
+    (["approximator=shl", "approximator.init_scale=0.2", "seed=4"],
+     lambda a, law: float(a.V0.abs().max()) <= 0.2 and torch.equal(a.V0, type(a)(12, init_scale=0.2, seed=4).V0)),
+    (["approximator.placement=grid", "approximator.grid_levels=3"],
+     lambda a, law: len({tuple(c) for c in a.centers.tolist()}) == 78 and set(a.centers[:, 1:].flatten().tolist())
+     == {-1.0, 0.0, 1.0}),
+    (["update_law=e_mod", "update_law.sigma=3.0", "update_law.gamma_v=7.0"],
+     lambda a, law: law.sigma.item() == 3.0 and law.gamma_v.item() == 7.0 and law.gamma.item() == 100.0),
+    (["update_law=projection", "update_law.w_max=0.3", "update_law.v_max=2.0", "update_law.epsilon=0.5"],
+     lambda a, law: law.bounds == [0.3, 2.0] and law.epsilon == 0.5),
+    (["update_law=projection"], lambda a, law: law.bounds == [1.0, 1.0] and law.gamma_v.item() == 100.0),
+    (["update_law=sigma_mod", "update_law.integrator=euler"], lambda a, law: law.integrator == "euler"),
+])
+def test_approximator_and_update_law_keys_take_effect(compose_cfg, overrides, check):
+    cfg = compose_cfg(overrides)
+    loop = build_loop(cfg)
+    assert check(loop.approximator, loop.update_law)

@@ -139,7 +139,7 @@ def test_column_filter_vs_forced_response(T):
     rng = np.random.default_rng(3)
     t = np.arange(n_steps) * DT
     u = np.sin(np.outer(np.arange(1, B_ * m + 1), t) * 3.1).reshape(B_, m, n_steps) + rng.normal(size=(B_, m, n_steps))
-    z = filt.initial(B_, m, torch.float64, "cpu")
+    z = filt.initial(torch.zeros(B_, m, dtype=torch.float64))
     y = np.empty_like(u)
     for k in range(n_steps):
         y[:, :, k] = filt.output(z).numpy()  # a view for a first-order filter: copied here

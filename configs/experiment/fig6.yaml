@@ -1,10 +1,9 @@
 # @package _global_
 # Fig. 6: 20 deg square-wave command with stiction; lead controller omega_n = 3 (eq. 57).
+defaults:
+  - override /controller: lead
 sim:
   t_final: 30.0
-controller:
-  K1: 0.67
-  a1: 4.8
 scenario:
   _target_: nnaug.scenario.Scenario
   command:

@@ -1,10 +1,9 @@
 # @package _global_
 # Fig. 7: disturbance rejection, then tracking; lead controller omega_n = 5, eq. (60) disturbance.
+defaults:
+  - override /controller: lead_wn5
 sim:
   t_final: 45.0
-controller:
-  K1: 1.853
-  a1: 8.0
 scenario:
   _target_: nnaug.scenario.Scenario
   command:

@@ -1,0 +1,126 @@
+"""Hydra callbacks: ``summary.csv`` at the root of a sweep (``nnaug -m ...``).
+
+``python -m nnaug.callbacks SWEEP_DIR`` (re)writes the summary of a sweep by hand: one still running, or one
+whose submitting process was lost before it could write it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import atexit
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig, OmegaConf
+
+from nnaug.output import save_csv
+
+log = logging.getLogger(__name__)
+
+#: ``status`` of a run that left no metrics.json (it failed, was killed, or is still running)
+MISSING = "missing"
+#: file name of the summary in the sweep's root folder
+SUMMARY = "summary.csv"
+
+
+def flatten(data: dict, prefix: str = "") -> dict:
+    """Nested dicts as one dict with dotted keys: ``{"phases": {"all": {"rms": 1}}}`` -> ``{"phases.all.rms": 1}``."""
+    out = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            out.update(flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def overrides(task: list[str]) -> dict[str, str]:
+    """A run's overrides (``hydra.overrides.task``) as key -> value, both as written on the command line
+    (``+``/``~`` prefixes dropped; a deletion has an empty value)."""
+    parsed = OverridesParser.create().parse_overrides(list(task))
+    return {o.get_key_element().lstrip("+~"): ("" if o.is_delete() else o.get_value_element_as_str()) for o in parsed}
+
+
+def summary_rows(sweep_dir: Path) -> list[dict]:
+    """One row a run of the sweep in ``sweep_dir``, in job order.
+
+    A run is a folder below ``sweep_dir`` with ``.hydra/hydra.yaml`` (Hydra writes it as the job starts). Its
+    row: ``job`` (``hydra.job.num``), ``dir`` (relative to ``sweep_dir``), one column per overridden key, then
+    every entry of its ``metrics.json`` flattened with dotted keys (``phases.last_8s.rms_y_ynom``,
+    ``ratio.all.max_abs_u``, ...); a metric whose name is already a column is written as ``metrics.<name>``
+    (``metrics.experiment`` where ``experiment`` is overridden). A run without ``metrics.json`` has ``status``
+    :data:`MISSING` and no other metric.
+    """
+    rows = []
+    for hydra_yaml in sweep_dir.glob("*/**/.hydra/hydra.yaml"):
+        run_dir = hydra_yaml.parent.parent
+        job = OmegaConf.load(hydra_yaml).hydra
+        row = {"job": job.job.num, "dir": run_dir.relative_to(sweep_dir).as_posix(), **overrides(job.overrides.task)}
+        path = run_dir / "metrics.json"
+        metrics = flatten(json.loads(path.read_text())) if path.is_file() else {"status": MISSING}
+        row.update({(f"metrics.{k}" if k in row else k): v for k, v in metrics.items()})
+        rows.append(row)
+    return sorted(rows, key=lambda row: row["job"])
+
+
+def write_summary(sweep_dir: Path) -> list[dict]:
+    """Write ``sweep_dir/summary.csv``, :func:`summary_rows` as CSV, where the sweep has a run; returns the rows."""
+    rows = summary_rows(sweep_dir)
+    if rows:
+        save_csv(sweep_dir / SUMMARY, rows)
+    return rows
+
+
+def describe(rows: list[dict]) -> str:
+    """``"6 runs, 1 without metrics.json"``."""
+    return f"{len(rows)} runs, {sum(row['status'] == MISSING for row in rows)} without metrics.json"
+
+
+class SweepSummary(Callback):
+    """Writes ``<hydra.sweep.dir>/summary.csv`` (:func:`write_summary`) when a multirun ends.
+
+    Registered in ``configs/config.yaml`` under ``hydra.callbacks``.
+
+    Notes
+    -----
+    Hydra 1.3 calls ``on_multirun_end`` only when every job returned: its basic sweeper re-raises the first
+    failed job, and a launcher raises when it loses one (a killed worker, a SLURM time-out). So the summary is
+    also written when the interpreter exits after a failed sweep (or Ctrl-C), its failed runs marked
+    :data:`MISSING`. Runs that never started have no folder and no row.
+    """
+
+    def __init__(self) -> None:
+        self.sweep_dir: Path | None = None
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        self.sweep_dir = Path(config.hydra.sweep.dir).absolute()
+        atexit.register(self.write)
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        atexit.unregister(self.write)
+        self.write()
+
+    def write(self) -> None:
+        """Write the summary of the sweep started last."""
+        rows = write_summary(self.sweep_dir)
+        if rows:
+            log.info("%s: %s", self.sweep_dir / SUMMARY, describe(rows))
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m nnaug.callbacks SWEEP_DIR``: write ``SWEEP_DIR/summary.csv`` from the runs there now."""
+    parser = argparse.ArgumentParser(prog="python -m nnaug.callbacks", description=main.__doc__)
+    parser.add_argument("sweep_dir", type=Path, help="root folder of the sweep (its hydra.sweep.dir)")
+    sweep_dir = parser.parse_args(argv).sweep_dir
+    rows = write_summary(sweep_dir)
+    if not rows:
+        parser.error(f"no run of a sweep in {sweep_dir} (no */.hydra/hydra.yaml)")
+    print(f"{sweep_dir / SUMMARY}: {describe(rows)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,86 @@
+"""Batched runs: per-member values from the config, and a batch equal to its members run one by one."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
+
+from nnaug import batch
+from nnaug.app import build_loop, config_dir, run, simulate
+
+
+def _cfg(*overrides):
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        return compose("config", overrides=["experiment=fig7", "sim.t_final=2.0", "scenario.linear_on=0.0",
+                                            "scenario.adaptive_windows=[[0.5,100]]", *overrides])
+
+
+@pytest.mark.parametrize("spec, values", [
+    ([1, 2, 3], [1, 2, 3]),
+    ("range(0, 4)", [0, 1, 2, 3]),
+    ("range(0.5, 2, 0.5)", [0.5, 1.0, 1.5]),
+    ("linspace(1, 2, 3)", [1.0, 1.5, 2.0]),
+    ("logspace(0, 2, 3)", [1.0, 10.0, 100.0]),
+])
+def test_parse_values(spec, values):
+    np.testing.assert_allclose(batch.parse_values("k", spec), values, rtol=1e-12)
+
+
+@pytest.mark.parametrize("spec", ["range(0)", "arange(0, 3)", "linspace(0, 1, 2.5)", "linspace(0, 1)", []])
+def test_parse_values_refuses_bad_specs(spec):
+    with pytest.raises(ValueError, match="batch.values.k"):
+        batch.parse_values("k", spec)
+
+
+def test_grid_and_zip():
+    cfg = _cfg("+batch.values={update_law.gamma: [50, 100, 200], seed: [0, 1]}")
+    n, cols = batch.members(cfg)
+    assert n == 6
+    assert list(zip(cols["update_law.gamma"], cols["seed"])) == [(50, 0), (50, 1), (100, 0), (100, 1), (200, 0),
+                                                                  (200, 1)]
+    n, cols = batch.members(_cfg("batch.mode=zip", "+batch.values={update_law.gamma: [50, 100], seed: [3, 4]}"))
+    assert n == 2 and cols == {"update_law.gamma": [50, 100], "seed": [3, 4]}
+    with pytest.raises(ValueError, match="different lengths"):
+        batch.members(_cfg("batch.mode=zip", "+batch.values={update_law.gamma: [50, 100], seed: [3]}"))
+    with pytest.raises(ValueError, match="batch.values.controller.K1: not a per-member parameter"):
+        batch.members(_cfg("+batch.values={controller.K1: [1, 2]}"))
+
+
+def test_batch_of_8_gains_equals_the_8_runs():
+    """Eight members with different Gamma, sigma, friction, width and disturbance gain == 8 runs."""
+    gammas, sigmas = [25.0 * (i + 1) for i in range(8)], [0.1 * (i + 1) for i in range(8)]
+    coulomb, gain = [0.001 * i for i in range(8)], [0.5 + 0.25 * i for i in range(8)]
+    values = {"update_law.gamma": gammas, "update_law.sigma": sigmas, "plant.coulomb": coulomb,
+              "plant.stiction": [c + 0.002 for c in coulomb], "approximator.width": [2.0 + 0.1 * i for i in range(8)],
+              "disturbance_gain": gain}
+    cfg = _cfg("batch.mode=zip", "+batch.values=" + json.dumps(values).replace('"', ""))
+    n, cols = batch.members(cfg)
+    bcfg = batch.apply(cfg, cols, n)
+    traj, _ = simulate(bcfg, build_loop(bcfg), adaptive=True, columns=cols)
+    assert traj.status == ["ok"] * 8
+    for b in range(8):
+        one = _cfg(*(f"{k}={v[b]}" for k, v in cols.items() if k != "disturbance_gain"))
+        single, _ = simulate(one, build_loop(one), adaptive=True, columns={"disturbance_gain": [gain[b]]})
+        for key in ("y", "u", "w_norm", "y_m"):
+            np.testing.assert_allclose(traj.signals[key][b], single.signals[key][0], rtol=1e-9, atol=1e-12,
+                                       err_msg=f"{key}[{b}]")
+    assert len({round(float(traj.signals["w_norm"][b, -1]), 9) for b in range(8)}) == 8
+
+
+def test_batched_run_writes_per_member_metrics_and_the_best(tmp_path):
+    cfg = _cfg("sim.record_every=10", "+batch.values={update_law.gamma: [1e12, 50, 100]}",
+               "update_law.integrator=euler", "scenario.phases={last_8s: [1.0, 2.0]}")
+    result = run(cfg, tmp_path)
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved["batch"] == 3 and [m["status"] for m in saved["members"]] == ["diverged", "ok", "ok"]
+    assert saved["n_diverged"] == 1 and saved["members"][0]["t_diverged"] is not None
+    best = saved["best"]
+    rank = {b: saved["members"][b]["phases"]["last_8s"]["rms_y_ynom"] for b in (1, 2)}
+    assert [b["member"] for b in best] == sorted(rank, key=rank.get)
+    assert result["best_member"] == best[0]["member"]
+    arrays = np.load(tmp_path / "trajectory.npz")
+    assert arrays["y"].shape == (3, 200) and arrays["t"].shape == (200,)
+    assert np.all(np.isfinite(arrays["y"][1:]))

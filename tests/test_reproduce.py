@@ -1,0 +1,238 @@
+"""``nnaug-reproduce``: the claims table (nnaug.claims), the report it writes and its figures.
+
+The default tests run the console script on short runs (the claims over phases past the end of
+the run read "n/a"); the slow one runs the paper's full experiments and holds them to every claim.
+"""
+
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import matplotlib.image
+import numpy as np
+import pytest
+
+from nnaug import claims as C
+from nnaug import reproduce
+from nnaug.claims import CLAIMS, EXPERIMENTS, Claim, Experiment
+
+PNG = b"\x89PNG\r\n\x1a\n"
+#: size a committed figure should stay under
+MAX_PNG_BYTES = 150_000
+
+
+def command():
+    exe = Path(sys.executable).with_name("nnaug-reproduce")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "nnaug.reproduce"]
+
+
+def reproduce_cli(out: Path, *overrides, timeout=600):
+    start = time.perf_counter()
+    proc = subprocess.run([*command(), "--out", str(out), *overrides], capture_output=True, text=True,
+                          timeout=timeout, env={**os.environ, "HYDRA_FULL_ERROR": "1"}, check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc, time.perf_counter() - start
+
+
+def claim_rows(report: str) -> list[list[str]]:
+    """Rows of the claims table: [#, paper, claim, measured figure, measured, threshold, holds]."""
+    section = report.split("## Claims", 1)[1].split("\n## ", 1)[0]
+    rows = [line for line in section.splitlines() if re.match(r"\| \d+ \|", line)]
+    return [[cell.strip() for cell in row.strip("|").split(" | ")] for row in rows]
+
+
+AVAILABLE = [e.name for e in EXPERIMENTS if reproduce.available(e)]
+#: the experiments of the short reproduction: the paper's collocated results (the others are other issues')
+SHORT = ["fig6", "fig7"]
+SHORT_CLAIMS = [c for c in CLAIMS if set(c.experiments) <= set(SHORT)]
+
+
+@pytest.fixture(scope="module")
+def short(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce") / "out"
+    proc, _ = reproduce_cli(out, "sim.t_final=3", "--only", *SHORT)
+    return out, proc, (out / "report.md").read_text()
+
+
+# ---------------------------------------------------------------- the claims table
+
+
+def test_claims_name_experiments_phases_and_metrics_that_exist(compose_cfg):
+    names = {e.name for e in EXPERIMENTS}
+    assert len(names) == len(EXPERIMENTS)
+    assert {"fig6", "fig7"} <= set(AVAILABLE)
+    by_name = {e.name: e for e in EXPERIMENTS}
+    for claim in CLAIMS:
+        assert set(claim.experiments) <= names and claim.op in ("<=", ">=")
+        if claim.experiment not in AVAILABLE:
+            continue
+        for name, path in ((claim.experiment, claim.path), (claim.over_experiment or claim.experiment, claim.over)):
+            if path is None or name not in AVAILABLE:
+                continue
+            cfg = compose_cfg([f"experiment={by_name[name].config}", *by_name[name].overrides])
+            metrics = {"rms_y_ynom", "rms_y_yc", "rms_ytilde", "max_abs_u",
+                       *(f"amp_y@{w:g}" for w in cfg.metrics.frequencies)}
+            if len(path) == 1:  # a figure of the run itself
+                assert path[0] in ("w_norm_final", "t_end", "t_diverged"), (claim.text, path)
+                continue
+            group, phase, metric = path
+            assert group in C.GROUPS and phase in cfg.scenario.phases and metric in metrics, (claim.text, path)
+            if group != "phases":
+                assert cfg.baseline and cfg.adaptive.enabled, claim.text
+
+
+RESULT = {"experiment": "x", "status": "ok", "t_diverged": None, "loop_wall_s": 1.25, "w_norm_final": 0.5,
+          "phases": {"a": {"rms_y_ynom": math.radians(0.2), "max_abs_u": 0.3}, "b": {"rms_y_ynom": math.radians(0.4),
+                                                                                  "max_abs_u": None}},
+          "baseline": {"a": {"rms_y_ynom": math.radians(2.0), "max_abs_u": 0.2}},
+          "ratio": {"a": {"rms_y_ynom": 0.1, "max_abs_u": 1.5}}}
+
+
+@pytest.mark.parametrize("claim, measured, holds, unit", [
+    (Claim("x", "", ("phases", "a", "rms_y_ynom"), "<=", 0.5), 0.2, True, "deg"),
+    (Claim("x", "", ("baseline", "a", "rms_y_ynom"), ">=", 3.0), 2.0, False, "deg"),
+    (Claim("x", "", ("ratio", "a", "rms_y_ynom"), "<=", 0.33), 0.1, True, "x"),
+    (Claim("x", "", ("phases", "a", "max_abs_u"), "<=", 0.25), 0.3, False, "V"),
+    (Claim("x", "", ("phases", "b", "rms_y_ynom"), "<=", 0.8, over=("phases", "a", "rms_y_ynom")), 2.0, False, "x"),
+    (Claim("x", "", ("phases", "b", "max_abs_u"), "<=", 1.0), math.nan, None, "V"),  # null in metrics.json
+    (Claim("x", "", ("ratio", "missing_phase", "rms_y_ynom"), "<=", 1.0), math.nan, None, "x"),
+    (Claim("x", "", ("w_norm_final",), "<=", 10.0), 0.5, True, ""),
+])
+def test_claim_measures_and_holds(claim, measured, holds, unit):
+    value = claim.measured({"x": RESULT})
+    assert (math.isnan(value) and math.isnan(measured)) or value == pytest.approx(measured, rel=1e-12)
+    assert claim.holds({"x": RESULT}) is holds
+    assert claim.unit == unit
+
+
+def test_claim_across_two_experiments():
+    claim = Claim("x", "", ("phases", "a", "rms_y_ynom"), "<=", 0.33, over=("phases", "a", "rms_y_ynom"),
+                  over_experiment="y")
+    other = {**RESULT, "phases": {"a": {"rms_y_ynom": math.radians(1.0)}}}
+    assert claim.experiments == ("x", "y") and claim.unit == "x"
+    assert claim.measured({"x": RESULT, "y": other}) == pytest.approx(0.2) and claim.holds({"x": RESULT, "y": other})
+    assert claim.holds({"x": RESULT}) is None
+    assert claim.describe() == "`rms_y_ynom` [a] / y `rms_y_ynom` [a]"
+
+
+def test_fmt_and_summary_line():
+    assert C.fmt(0.16612, "deg") == "0.166°" and C.fmt(0.0799, "x") == "×0.0799" and C.fmt(0.31, "V") == "0.31 V"
+    assert C.fmt(math.nan, "deg") == "n/a" and C.fmt(12.53, "") == "12.5"
+    line = C.summary_line({**RESULT, "experiment": "fig6", "phases": {"all": {"rms_y_ynom": math.radians(0.139)},
+                                                                       "settled": {"rms_y_yc": math.radians(0.0116)}},
+                           "ratio": {"all": {"rms_y_ynom": 0.0518}, "settled": {"rms_y_yc": 0.00427}}})
+    assert "\n" not in line and line.startswith("fig6: status=ok loop=1.25s |W|=0.5")
+    assert "rms_y_ynom[all]=0.139° (×0.0518 vs linear alone)" in line and "rms_y_yc[settled]=0.0116°" in line
+    # an experiment without claims: rms(y - y_nom) over its last phase; a divergence says when
+    line = C.summary_line({**RESULT, "status": "diverged", "t_diverged": 0.332, "w_norm_final": None})
+    assert "status=diverged at t=0.332s" in line and "|W|=nan" in line and "rms_y_ynom[b]=0.4°" in line
+
+
+def test_missing_experiment_is_skipped_with_a_note(tmp_path):
+    experiments = [Experiment("later", "not_written_yet", "Fig. 99", "An experiment another issue adds")]
+    claims = [Claim("later", "Something holds", ("ratio", "all", "rms_y_ynom"), "<=", 0.5)]
+    assert reproduce.reproduce(tmp_path, tmp_path / "runs", experiments=experiments, claims=claims) == {}
+    report = (tmp_path / "report.md").read_text()
+    assert claim_rows(report) == [["1", "Fig. 99", "Something holds",
+                                   "`rms_y_ynom` [all], ratio to the linear controller alone", "—", "≤ ×0.5", "not run"]]
+    assert "**later** (Fig. 99): An experiment another issue adds. Not run: " \
+           "`configs/experiment/not_written_yet.yaml` does not exist yet." in report
+    assert not (tmp_path / "runs").exists()
+
+
+def test_failed_experiment_is_reported_and_the_others_go_on(tmp_path, monkeypatch):
+    broken = Experiment("broken", "fig6", "Fig. 6", "An override of a key that does not exist", ("no_such_key=1",))
+    monkeypatch.setattr(reproduce, "EXPERIMENTS", [broken, next(e for e in EXPERIMENTS if e.name == "fig6")])
+    monkeypatch.setattr(reproduce, "CLAIMS", [])
+    with pytest.raises(SystemExit) as exit_:
+        reproduce.main(["--out", str(tmp_path), "sim.t_final=0.3"])
+    assert exit_.value.code == 1
+    report = (tmp_path / "report.md").read_text()
+    assert "- **broken** (Fig. 6): An override of a key that does not exist. Failed: " in report
+    assert "## fig6 (Fig. 6)" in report and (tmp_path / "fig6_metrics.json").is_file()
+
+
+# ---------------------------------------------------------------- the console script, short runs
+
+
+def test_progress_is_reported_per_experiment(short):
+    _, proc, _ = short
+    for i, name in enumerate(SHORT, 1):
+        assert f"[{i}/{len(SHORT)}] {name}" in proc.stderr
+    assert re.search(r"\d+ of \d+ claims hold \(\d+ s\); report: ", proc.stderr)
+
+
+def test_report_table_is_read_from_metrics_json(short):
+    out, _, report = short
+    rows = claim_rows(report)
+    assert len(rows) == len(SHORT_CLAIMS)
+    for row, claim in zip(rows, SHORT_CLAIMS):
+        assert row[2] == claim.text and row[3] == claim.describe()
+        metrics = {name: json.loads((out / f"{name}_metrics.json").read_text()) for name in claim.experiments}
+        for name in claim.experiments:
+            assert metrics[name] == json.loads((out / "runs" / name / "metrics.json").read_text())
+        assert row[4] == C.fmt(claim.measured(metrics), claim.unit)
+        assert row[6] == {True: "yes", False: "**no**", None: "n/a (not measured)"}[claim.holds(metrics)]
+    # 3 s runs: the phases after 3 s (fig7's settled rejection, say) are not measured, fig6's "all" is
+    assert rows[0][3].startswith("`rms_y_ynom` [all]") and rows[0][6] in ("yes", "**no**")
+    assert any(row[6] == "n/a (not measured)" for row in rows)
+    assert "with `sim.t_final=3`" in report
+
+
+def test_report_links_figures_and_run_directories(short):
+    out, _, report = short
+    links = re.findall(r"\]\(([^)]+)\)", report)
+    assert links and all((out / link).is_file() for link in links)
+    for name in SHORT:
+        assert f"{name}_response.png" in links and f"{name}_error.png" in links
+        run_dir = out / "runs" / name
+        for path in ("trajectory.npz", "metrics.json", "plots/response.png", ".hydra/config.yaml"):
+            assert (run_dir / path).is_file(), path
+        assert list((run_dir / "tb").glob("events.out.tfevents.*"))
+    for png in out.glob("*.png"):
+        data = png.read_bytes()
+        assert data[:8] == PNG and len(data) < MAX_PNG_BYTES, png.name
+        img = matplotlib.image.imread(png)
+        assert img.shape[0] >= 400 and img.shape[1] >= 800 and img[..., :3].std() > 0.01
+    assert "## Not run or failed" not in report
+
+
+def test_run_directories_are_fresh_each_time(tmp_path):
+    """A second reproduction into the same folder leaves one set of events per run, not two."""
+    experiments = [next(e for e in EXPERIMENTS if e.name == AVAILABLE[0])]
+    tb = tmp_path / "runs" / AVAILABLE[0] / "tb"
+    events = []
+    for _ in range(2):
+        reproduce.reproduce(tmp_path, tmp_path / "runs", ["sim.t_final=0.3"], experiments=experiments, claims=[])
+        events.append(sorted(p.name for p in tb.iterdir()))
+    assert len(events[0]) == len(events[1]) and events[0] != events[1]
+
+
+# ---------------------------------------------------------------- the paper, in full
+
+
+#: experiments whose claims the full reproduction must hold (the others' are reported, whatever they read)
+HELD = {"fig6", "fig7"}
+
+
+@pytest.mark.slow
+def test_full_reproduction_within_ten_minutes(tmp_path, compose_cfg):
+    proc, wall = reproduce_cli(tmp_path / "out")
+    print(proc.stderr)
+    assert wall < 600
+    rows = claim_rows((tmp_path / "out" / "report.md").read_text())
+    assert len(rows) == len(CLAIMS)
+    ran = [(row, claim) for row, claim in zip(rows, CLAIMS) if set(claim.experiments) <= set(AVAILABLE)]
+    assert ran and all(row[6] in ("yes", "**no**") for row, _ in ran)  # every claim measured at full length
+    held = [row for row, claim in ran if set(claim.experiments) <= HELD]
+    assert held and all(row[6] == "yes" for row in held), [row for row in held if row[6] != "yes"]
+    for e in EXPERIMENTS:
+        if e.name in AVAILABLE:
+            cfg = compose_cfg([f"experiment={e.config}", *e.overrides])
+            with np.load(tmp_path / "out" / "runs" / e.name / "trajectory.npz") as z:
+                assert len(z["t"]) == round(cfg.sim.t_final / cfg.sim.dt)  # the paper's full length

@@ -1,0 +1,258 @@
+"""TensorBoard output of a run, read back from the event files: scalars, weight histograms, images,
+the custom-scalars layout and the hparams, for a plain run, a batch, a sweep, a run that diverges
+and a run that raises; and the progress bar."""
+
+import io
+import re
+import time
+
+import numpy as np
+import pytest
+import torch
+from omegaconf import OmegaConf
+from tensorboard.backend.event_processing.event_accumulator import STORE_EVERYTHING_SIZE_GUIDANCE, EventAccumulator
+from tensorboard.backend.event_processing.event_multiplexer import EventMultiplexer
+from tensorboard.plugins.custom_scalar import layout_pb2
+from tensorboard.plugins.hparams import metadata as hparams_metadata
+
+import nnaug.app
+from helpers import grid, hydra_compose, make_loop, square_wave
+from nnaug import tblog
+from nnaug.tblog import SCALARS, WEIGHTS
+
+DT, T_FINAL = 1e-3, 2.0
+N = round(T_FINAL / DT)
+SCALAR_STRIDE, WEIGHT_STRIDE = 10, 100  # tensorboard.every = 0.01 s, tensorboard.weights_every = 0.1 s
+FIG6 = ["experiment=fig6", f"sim.t_final={T_FINAL}"]
+#: gains that make the forward-Euler update law blow up within a second (gamma sigma dt = 10 > 2)
+DIVERGING = ["update_law.integrator=euler", "update_law.gamma=10000", "update_law.sigma=1"]
+
+
+def accumulate(path) -> EventAccumulator:
+    acc = EventAccumulator(str(path), size_guidance=STORE_EVERYTHING_SIZE_GUIDANCE)
+    acc.Reload()
+    return acc
+
+
+def run(run_dir, overrides):
+    with hydra_compose(overrides) as cfg:
+        return cfg, nnaug.app.run(cfg, run_dir)
+
+
+@pytest.fixture(scope="module")
+def fig6(tmp_path_factory):
+    """A 2 s fig6 run (adaptive element on from 0 s) and its events."""
+    run_dir = tmp_path_factory.mktemp("tb") / "fig6"
+    cfg, result = run(run_dir, FIG6)
+    return cfg, result, run_dir, accumulate(run_dir / "tb")
+
+
+def test_every_signal_is_logged_at_the_configured_rate(fig6):
+    _, _, run_dir, acc = fig6
+    assert set(SCALARS) <= set(acc.Tags()["scalars"])
+    with np.load(run_dir / "trajectory.npz") as z:
+        for tag, key in SCALARS.items():
+            events = acc.Scalars(tag)
+            steps = np.array([e.step for e in events])
+            np.testing.assert_array_equal(steps, np.arange(0, N, SCALAR_STRIDE), err_msg=tag)
+            np.testing.assert_allclose([e.value for e in events], z[key][steps], rtol=1e-6, atol=1e-30, err_msg=tag)
+            # the wall time is simulated time: TensorBoard's "relative" axis reads in seconds of the run
+            np.testing.assert_allclose([e.wall_time for e in events], z["t"][steps], rtol=0, atol=1e-9)
+
+
+def test_weight_histograms_every_n_steps_match_the_weights(fig6):
+    cfg, _, _, acc = fig6
+    events = acc.Histograms(WEIGHTS)
+    steps = [e.step for e in events]
+    np.testing.assert_array_equal(steps, np.arange(0, N, WEIGHT_STRIDE))
+    # same configuration, same seed: the loop gives the same weights again
+    traj, _ = nnaug.app.simulate(cfg, nnaug.app.build_loop(cfg), adaptive=True, weights_every=WEIGHT_STRIDE)
+    np.testing.assert_array_equal(np.round(traj.weight_times / DT), steps)
+    for event, w in zip(events, traj.weights[:, 0]):
+        h = event.histogram_value
+        assert h.num == w.size == cfg.approximator.n_centers
+        assert (h.min, h.max) == (w.min(), w.max())
+        assert h.sum == pytest.approx(w.sum(), rel=1e-12, abs=1e-15)
+        assert h.sum_squares == pytest.approx(w @ w, rel=1e-12, abs=1e-30)
+        assert sum(h.bucket) == w.size and len(h.bucket) == tblog.BINS + 1 and h.bucket[0] == 0
+    assert np.abs(traj.weights[-1]).max() > 0  # the element has adapted: not a histogram of zeros
+
+
+def test_event_records_carry_tensorboards_checksums():
+    from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c
+
+    rng = np.random.default_rng(1)
+    records = [rng.integers(0, 256, size=n, dtype=np.uint8).tobytes() for n in (0, 1, 8, 8, 13, 300, 4097, 255)]
+    assert tblog.masked_crc32c(records).tolist() == [masked_crc32c(r) for r in records]
+
+
+def test_histograms_bin_like_numpy():
+    rng = np.random.default_rng(0)
+    w = np.vstack([rng.normal(size=(5, 78)) * 10.0 ** rng.uniform(-4, 1, size=(5, 1)), np.full(78, 0.25),
+                   np.r_[np.nan, np.ones(77)]])
+    hists = tblog.histograms(w)
+    assert hists[-1] is None  # non-finite: left out
+    for row, h in zip(w[:-1], hists[:-1]):
+        counts, edges = np.histogram(row, bins=tblog.BINS)
+        np.testing.assert_array_equal(h.bucket[1:], counts)
+        np.testing.assert_allclose(h.bucket_limit, edges, rtol=1e-12, atol=0)
+        assert (h.min, h.max, h.num) == (row.min(), row.max(), row.size)
+
+
+def test_custom_scalars_layout_puts_outputs_and_controls_together(fig6):
+    _, _, _, acc = fig6
+    (event,) = acc.Tensors("custom_scalars__config__")
+    layout = layout_pb2.Layout.FromString(event.tensor_proto.string_val[0])
+    tags = acc.Tags()["scalars"]
+    charts = {c.title: c.multiline.tag for cat in layout.category for c in cat.chart}
+    matched = {title: sorted(t for t in tags if any(re.match(p, t) for p in pats)) for title, pats in charts.items()}
+    assert sorted(matched.values()) == [sorted(["control/u", "control/delta", "control/u_h"]),
+                                        sorted(["signals/y", "signals/y_m", "signals/y_c", "signals/y_nom"])]
+
+
+def test_end_of_run_figures_are_images(fig6):
+    _, _, run_dir, acc = fig6
+    assert set(acc.Tags()["images"]) == {"plots/response", "plots/error"}
+    for tag in acc.Tags()["images"]:
+        (image,) = acc.Images(tag)
+        png = run_dir / "plots" / f"{tag.split('/')[1]}.png"
+        assert image.encoded_image_string == png.read_bytes()
+        assert image.width > 300 and image.height > 300
+
+
+def test_hparams_are_the_flat_config_against_the_final_metrics(fig6):
+    cfg, result, _, acc = fig6
+    content = acc.PluginTagToContent("hparams")
+    start = hparams_metadata.parse_session_start_info_plugin_data(content[hparams_metadata.SESSION_START_INFO_TAG])
+    flat = tblog.hparams(OmegaConf.to_container(cfg, resolve=True))
+    assert set(start.hparams) == {k for k, v in flat.items() if v is not None}
+    assert start.hparams["update_law.gamma"].number_value == cfg.update_law.gamma
+    assert start.hparams["name"].string_value == "fig6"
+    assert start.hparams["compensator.den"].string_value == str(list(cfg.compensator.den))
+    metrics = tblog.hparam_metrics(result)
+    experiment = hparams_metadata.parse_experiment_plugin_data(content[hparams_metadata.EXPERIMENT_TAG])
+    assert {m.name.tag for m in experiment.metric_infos} == set(metrics)
+    assert "metrics/ratio/all/rms_y_ynom" in metrics and metrics["metrics/diverged"] == 0.0
+    for tag in ("metrics/phases/all/rms_y_ynom", "metrics/ratio/all/rms_y_ynom", "metrics/w_norm_final"):
+        (event,) = acc.Scalars(tag)
+        assert event.value == pytest.approx(metrics[tag], rel=1e-6)
+    assert metrics["metrics/phases/all/rms_y_ynom"] == result["phases"]["all"]["rms_y_ynom"]
+
+
+def test_sweep_runs_line_up_as_one_run_each(tmp_path):
+    """``add_hparams(run_name=".")``: every run's hparams live in its own ``tb`` folder, so
+    TensorBoard pointed at the sweep sees one session per run, beside that run's scalars."""
+    for job, gamma in (("0", 50.0), ("1", 100.0)):
+        run(tmp_path / job, ["experiment=fig6", "sim.t_final=0.3", f"update_law.gamma={gamma}"])
+    mux = EventMultiplexer(size_guidance=STORE_EVERYTHING_SIZE_GUIDANCE).AddRunsFromDirectory(str(tmp_path))
+    mux.Reload()
+    assert set(mux.Runs()) == {"0/tb", "1/tb"}
+    gammas = {}
+    for name in mux.Runs():
+        acc = mux.GetAccumulator(name)
+        content = acc.PluginTagToContent("hparams")
+        start = hparams_metadata.parse_session_start_info_plugin_data(content[hparams_metadata.SESSION_START_INFO_TAG])
+        gammas[name] = start.hparams["update_law.gamma"].number_value
+        assert "metrics/phases/all/rms_y_ynom" in acc.Tags()["scalars"] and "signals/y" in acc.Tags()["scalars"]
+    assert gammas == {"0/tb": 50.0, "1/tb": 100.0}
+
+
+def test_batch_members_are_logged_and_laid_out_side_by_side(tmp_path):
+    B, n = 3, 500
+    t = grid(n * DT)
+    loop = make_loop()
+    traj = loop.run(t, square_wave(t, 0.2, 0.0, 0.4), torch.zeros_like(t), torch.ones_like(t, dtype=torch.bool),
+                    torch.ones_like(t, dtype=torch.bool), batch=B, weights_every=WEIGHT_STRIDE)
+    writer = tblog.open_writer(tmp_path)
+    try:
+        writer.add_custom_scalars(tblog.layout(B))
+        tblog.log_trajectory(writer, traj.signals, DT, 0.01)
+        tblog.log_weights(writer, traj.weight_times, traj.weights, DT)
+    finally:
+        writer.close()
+    acc = accumulate(tmp_path / "tb")
+    tags = acc.Tags()["scalars"]
+    assert set(tags) == {f"member_{b}/{tag}" for b in range(B) for tag in SCALARS}
+    for b in range(B):
+        ev = acc.Scalars(f"member_{b}/signals/y")
+        steps = np.array([e.step for e in ev])
+        np.testing.assert_array_equal(steps, np.arange(0, n, SCALAR_STRIDE))
+        np.testing.assert_allclose([e.value for e in ev], traj.signals["y"][b, steps], rtol=1e-6, atol=1e-30)
+        hist = acc.Histograms(f"member_{b}/{WEIGHTS}")
+        assert [h.step for h in hist] == list(range(0, n, WEIGHT_STRIDE))
+        assert hist[-1].histogram_value.sum == pytest.approx(traj.weights[-1, b].sum(), rel=1e-12)
+    (event,) = acc.Tensors("custom_scalars__config__")
+    layout = layout_pb2.Layout.FromString(event.tensor_proto.string_val[0])
+    categories = {cat.title: {c.title: list(c.multiline.tag) for c in cat.chart} for cat in layout.category}
+    assert set(categories) == {"members"} | {f"member_{b}" for b in range(B)}
+    for title, patterns in categories["members"].items():
+        signal = title.split(":")[0]
+        assert sorted(t for t in tags if re.match(patterns[0], t)) == [f"member_{b}/{signal}" for b in range(B)]
+    output = next(p for title, p in categories["member_1"].items() if title.startswith("output"))
+    assert sorted(t for t in tags if any(re.match(p, t) for p in output)) == sorted(
+        f"member_1/signals/{s}" for s in ("y", "y_m", "y_c", "y_nom"))
+
+
+def test_diverged_run_keeps_its_events(tmp_path):
+    _, result = run(tmp_path, FIG6 + DIVERGING)
+    assert result["status"] == "diverged" and 0 < result["t_diverged"] < 1
+    acc = accumulate(tmp_path / "tb")
+    with np.load(tmp_path / "trajectory.npz") as z:
+        n = len(z["t"])  # the samples before the divergence
+        assert 0 < n < N and z["t"][-1] < result["t_diverged"]
+        for tag, key in SCALARS.items():
+            events = acc.Scalars(tag)
+            steps = np.array([e.step for e in events])
+            np.testing.assert_array_equal(steps, np.arange(0, n, SCALAR_STRIDE), err_msg=tag)
+            with np.errstate(over="ignore"):  # float32 events: a blown-up value reads inf
+                expected = z[key][steps].astype(np.float32)
+            np.testing.assert_allclose([e.value for e in events], expected, rtol=1e-6, err_msg=tag)
+    # the weight histograms up to the divergence, none after
+    hist = acc.Histograms(WEIGHTS)
+    assert 0 < len(hist) <= -(-n // WEIGHT_STRIDE)
+    assert [h.step for h in hist] == list(range(0, len(hist) * WEIGHT_STRIDE, WEIGHT_STRIDE))
+    assert set(acc.Tags()["images"]) == {"plots/response", "plots/error"}
+    (event,) = acc.Scalars("metrics/diverged")
+    assert event.value == 1.0
+
+
+def test_run_that_raises_keeps_what_it_logged(tmp_path, monkeypatch):
+    def broken(*args, **kwargs):
+        raise RuntimeError("plotting failed")
+
+    monkeypatch.setattr(nnaug.app, "error_figure", broken)
+    with pytest.raises(RuntimeError, match="plotting failed"):
+        run(tmp_path, FIG6)
+    acc = accumulate(tmp_path / "tb")
+    assert set(SCALARS) <= set(acc.Tags()["scalars"])
+    assert len(acc.Scalars("signals/y")) == N // SCALAR_STRIDE
+    assert len(acc.Histograms(WEIGHTS)) == N // WEIGHT_STRIDE
+    assert len(acc.Tensors("custom_scalars__config__")) == 1  # went through the writer: closed, so flushed
+    assert acc.Tags()["images"] == []  # logged after the figures: never reached
+
+
+class Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+@pytest.mark.parametrize("stream, shown", [(Terminal, True), (io.StringIO, False)])
+def test_progress_bar_over_simulated_time_only_on_a_terminal(monkeypatch, stream, shown):
+    err = stream()
+    monkeypatch.setattr("sys.stderr", err)
+    monkeypatch.setattr(nnaug.app, "PROGRESS_DELAY", 0.0)
+    cfg = OmegaConf.create({"sim": {"t_final": 2.0, "dt": DT}})
+    with nnaug.app.progress_bar(cfg, "fig6") as progress:
+        for k in (1000, 2000):
+            time.sleep(0.15)  # tqdm redraws at most every 0.1 s
+            progress(k, 2000)
+    assert ("fig6" in err.getvalue() and "2.0/2.0 s simulated" in err.getvalue()) == shown
+    assert shown or err.getvalue() == ""
+
+
+def test_simulate_reports_progress_to_the_end(compose_cfg):
+    cfg = compose_cfg(["experiment=fig6", "sim.t_final=0.5"])
+    calls = []
+    nnaug.app.simulate(cfg, nnaug.app.build_loop(cfg), adaptive=True, progress=lambda k, T: calls.append((k, T)))
+    assert calls and calls[-1] == (500, 500)
+    assert [k for k, _ in calls] == sorted(k for k, _ in calls)
