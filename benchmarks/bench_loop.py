@@ -23,7 +23,8 @@ from nnaug.app import DTYPES, build_loop, config_dir
 from nnaug.batch import apply
 
 
-def measure(batch: int, steps: int, dtype: str, device: str, vary: str, record_every: int, script: bool) -> dict:
+def measure(batch: int, steps: int, dtype: str, device: str, vary: str, record_every: int, script: bool,
+            t0: float = 0.0) -> dict:
     overrides = ["experiment=fig7", f"sim.dtype={dtype}", f"sim.device={device}"]
     with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
         cfg = compose("config", overrides=overrides)
@@ -34,7 +35,8 @@ def measure(batch: int, steps: int, dtype: str, device: str, vary: str, record_e
     loop = build_loop(cfg)
     loop.script = script
     scenario = __import__("hydra.utils", fromlist=["instantiate"]).instantiate(cfg.scenario)
-    t = scenario.grid(cfg.sim.dt, cfg.sim.t_final)[:steps]
+    k0 = round(t0 / cfg.sim.dt)
+    t = scenario.grid(cfg.sim.dt, cfg.sim.t_final)[k0:k0 + steps]
     s = scenario.signals(t)
     if device == "cuda":
         torch.cuda.synchronize()
@@ -44,7 +46,7 @@ def measure(batch: int, steps: int, dtype: str, device: str, vary: str, record_e
         torch.cuda.synchronize()
     wall = time.perf_counter() - start
     out = {"bench": "loop", "batch": batch, "steps": len(t), "dtype": dtype, "device": device, "vary": vary,
-           "record_every": record_every, "script": script, "wall_s": round(wall, 4),
+           "record_every": record_every, "script": script, "t0": t0, "wall_s": round(wall, 4),
            "config_steps_per_s": round(batch * len(t) / wall), "us_per_step": round(1e6 * wall / len(t), 2),
            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
            "status_ok": traj.status.count("ok"), "threads": torch.get_num_threads()}
@@ -62,17 +64,19 @@ def main() -> None:
     parser.add_argument("--vary", choices=["gamma", "seed", "none"], default="gamma")
     parser.add_argument("--record-every", type=int, default=10)
     parser.add_argument("--script", type=int, default=1, help="1: TorchScript stepper, 0: plain Python")
+    parser.add_argument("--t0", type=float, default=0.0, help="start at this time of fig7 (14: adaptive on)")
     parser.add_argument("--table", action="store_true", help="the README's scaling table, one process a point")
     parser.add_argument("--batches", default="1,16,256,1024,4096")
     args = parser.parse_args()
     if not args.table:
         print(json.dumps(measure(args.batch, args.steps, args.dtype, args.device, args.vary, args.record_every,
-                                 bool(args.script))), flush=True)
+                                 bool(args.script), args.t0)), flush=True)
         return
     for dtype in ("float32", "float64"):
         for batch in (int(b) for b in args.batches.split(",")):
             cmd = [sys.executable, __file__, "--batch", str(batch), "--steps", str(args.steps), "--dtype", dtype,
-                   "--device", args.device, "--vary", args.vary, "--record-every", str(args.record_every)]
+                   "--device", args.device, "--vary", args.vary, "--record-every", str(args.record_every),
+                   "--t0", str(args.t0)]
             subprocess.run(cmd, check=True)
 
 

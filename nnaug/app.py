@@ -29,6 +29,7 @@ from nnaug import batch
 from nnaug import metrics as M
 from nnaug.checks import DesignError, design_checks, enforce, report, table
 from nnaug.claims import summary_line
+from nnaug.design import error_base
 from nnaug.loop import AugmentedLoop, Trajectory
 from nnaug.output import save_json, save_trajectory
 from nnaug.plots import error_figure, response_figure, save_figure
@@ -104,10 +105,13 @@ def member(sig: dict[str, np.ndarray], b: int = 0) -> dict[str, np.ndarray]:
 
 
 def check_design(cfg: DictConfig) -> list:
-    """The design checks (:mod:`nnaug.checks`) of the configured blocks."""
+    """The design checks (:mod:`nnaug.checks`) of the configured blocks, for the error dynamics the
+    compensator was designed for (``compensator.model``: the model's, else :math:`s^r`)."""
+    base_model = OmegaConf.select(cfg, "compensator.model", default=None)
+    base = None if base_model is None else error_base(cfg.checks.r, instantiate(base_model))
     return design_checks(instantiate(cfg.plant), instantiate(cfg.model), instantiate(cfg.controller),
                          instantiate(cfg.compensator), instantiate(cfg.spr), instantiate(cfg.scenario).disturbance,
-                         r=cfg.checks.r)
+                         r=cfg.checks.r, error_base=base)
 
 
 def prepare(cfg: DictConfig, run_dir: Path) -> list:

@@ -22,7 +22,9 @@ from nnaug.signals import Constant, Piecewise, SumOfSines
 #: relative tolerance of the rank (observability) and root (SPR) tests
 TOL = 1e-8
 #: scales of Q_22 = eps rho I tried, largest first, in the KYP construction
-KYP_EPS = (1.0, 1e-3, 1e-6)
+KYP_EPS = (1.0, 1e-3, 1e-6, 1e-9)
+#: least eigenvalue of a positive definite P or Q relative to its largest: ~1e4 rounding errors
+KYP_TOL = 1e-12
 
 
 class DesignError(RuntimeError):
@@ -112,11 +114,11 @@ def check_nominal_loop(model: ct.StateSpace, controller: ct.StateSpace) -> Verdi
     return _hurwitz(np.linalg.eigvals(nominal_loop(model, controller).A), "eig F")
 
 
-def check_error_dynamics(compensator: Sequence[ct.StateSpace], r: int) -> Verdict:
-    r"""The error dynamics (13) under :math:`\nu_{dc}`, :math:`s^r D_{dc}(s) + N_{dc}(s)`, are Hurwitz (16)."""
+def check_error_dynamics(compensator: Sequence[ct.StateSpace], D_e: np.ndarray) -> Verdict:
+    r"""The error dynamics (13) under :math:`\nu_{dc}`, :math:`D_e(s) D_{dc}(s) + N_{dc}(s)`, are Hurwitz
+    (16); :math:`D_e = s^r` in the paper (see :func:`design_checks`)."""
     N_dc, D_dc = _tf(compensator[0])
-    char = np.polyadd(np.polymul(np.r_[1.0, np.zeros(r)], D_dc), N_dc)
-    return _hurwitz(np.roots(char), "roots")
+    return _hurwitz(np.roots(np.polyadd(np.polymul(D_e, D_dc), N_dc)), "roots")
 
 
 def check_compensator(compensator: Sequence[ct.StateSpace]) -> Verdict:
@@ -129,11 +131,12 @@ def check_spr_filter(spr: ct.StateSpace) -> Verdict:
     return _hurwitz(ct.poles(spr), "roots of T")
 
 
-def error_system(compensator: Sequence[ct.StateSpace], spr: ct.StateSpace, r: int) -> ct.StateSpace:
+def error_system(compensator: Sequence[ct.StateSpace], spr: ct.StateSpace, D_e: np.ndarray) -> ct.StateSpace:
     r"""The realisation (26)-(27) from :math:`\psi = T^{-1}(\nu_{ad}-\Delta)` to :math:`\tilde y_{ad}`.
 
-    :math:`(A_e, B_e, C_e)` realises :math:`\psi \to \tilde y`, :math:`T(s) D_{dc}/(s^r D_{dc} + N_{dc})`
-    (the error equation (13) closed by :math:`\nu_{dc}`), followed by the compensator's
+    :math:`(A_e, B_e, C_e)` realises :math:`\psi \to \tilde y`, :math:`T(s) D_{dc}/(D_e D_{dc} + N_{dc})`
+    (the error equation (13), :math:`D_e(s)\tilde y = -\nu_{dc} + \psi`, closed by :math:`\nu_{dc}`;
+    :math:`D_e = s^r` in the paper), followed by the compensator's
     :math:`\tilde y \to \tilde y_{ad}` (25):
 
     .. math::
@@ -141,12 +144,18 @@ def error_system(compensator: Sequence[ct.StateSpace], spr: ct.StateSpace, r: in
         B_{cl} = \begin{bmatrix} B_e \\ 0 \end{bmatrix}, \quad
         C_{cl} = [D_{ad} C_e \;\; C_{ad}]
 
-    Its transfer function is :math:`G(s)T(s)`, eqs. (16) and (20).
+    Its transfer function is :math:`G(s)T(s)`, eqs. (16) and (20). :math:`(A_e, B_e, C_e)` is built
+    from the polynomials (not by transfer-function algebra, which doubles the order), and the states
+    are scaled by ``scipy.linalg.matrix_balance`` (a diagonal similarity, which keeps the form).
     """
     comp_dc, comp_ad = compensator
-    integrators = ct.tf([1.0], np.r_[1.0, np.zeros(r)])
-    e = ct.feedback(integrators, ct.tf(comp_dc)) / ct.tf(spr)
-    return ct.series(ct.ss(e), comp_ad)
+    N_dc, D_dc = _tf(comp_dc)
+    one, T = _tf(spr)  # T^-1 = one / T
+    e = ct.tf(np.polymul(T, D_dc) / one[-1], np.polyadd(np.polymul(D_e, D_dc), N_dc))
+    cl = ct.series(ct.ss(e), comp_ad)
+    n = cl.nstates
+    M, _ = sla.matrix_balance(np.block([[cl.A, cl.B], [cl.C, cl.D]]), permute=False)
+    return ct.ss(M[:n, :n], M[:n, n:], M[n:, :n], M[n:, n:])
 
 
 def check_spr_frequency(GT: ct.TransferFunction) -> Verdict:
@@ -232,9 +241,9 @@ def kyp(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def _positive(M: np.ndarray) -> bool:
-    """Symmetric positive definite, to :data:`TOL` relative to its largest eigenvalue."""
+    """Symmetric positive definite, to :data:`KYP_TOL` relative to its largest eigenvalue."""
     eig = np.linalg.eigvalsh((M + M.T) / 2)
-    return bool(eig[0] > TOL * abs(eig[-1]))
+    return bool(eig[0] > KYP_TOL * abs(eig[-1]))
 
 
 def check_kyp(sys: ct.StateSpace) -> Verdict:
@@ -323,19 +332,25 @@ def check_observability(plant: ct.StateSpace, frequencies: Sequence[float] | Non
 
 def design_checks(plant: TorsionalPendulum, model: ct.StateSpace, controller: ct.StateSpace,
                   compensator: Sequence[ct.StateSpace], spr: ct.StateSpace, disturbance: nn.Module,
-                  r: int) -> list[Check]:
-    """Every design check of the configured blocks, in order. ``r`` is the relative degree the
-    design assumes (``checks.r``). A check that cannot be evaluated fails."""
+                  r: int, error_base: np.ndarray | None = None) -> list[Check]:
+    """Every design check of the configured blocks, in order; a check that cannot be evaluated fails.
+
+    ``r`` is the relative degree the design assumes (``checks.r``). ``error_base`` is the known part
+    :math:`D_e(s)` of the error dynamics the compensator was designed for: :math:`s^r` (eq. 13, the
+    default), or the model's :math:`D_m(s)` (:func:`nnaug.design.error_base`).
+    """
     plant_sys = plant.continuous()
+    D_e = np.r_[1.0, np.zeros(r)] if error_base is None else np.asarray(error_base, dtype=float)
+    base = "s^r" if error_base is None else "D_m"
 
     def err_sys():
-        return error_system(compensator, spr, r)
+        return error_system(compensator, spr, D_e)
 
     table: list[tuple[str, bool, Callable[[], Verdict]]] = [
         (f"relative degree r = {r}, D_r != 0 (6)", True, lambda: check_relative_degree(model, r)),
         (f"plant relative degree = {r} (Assumption 1)", True, lambda: check_plant_relative_degree(plant_sys, r)),
         ("nominal loop F Hurwitz (9)", True, lambda: check_nominal_loop(model, controller)),
-        ("error dynamics s^r D_dc + N_dc Hurwitz (16)", True, lambda: check_error_dynamics(compensator, r)),
+        (f"error dynamics {base} D_dc + N_dc Hurwitz (16)", True, lambda: check_error_dynamics(compensator, D_e)),
         ("compensator A_dc Hurwitz (25)", True, lambda: check_compensator(compensator)),
         ("T(s) Hurwitz (20)", True, lambda: check_spr_filter(spr)),
         ("G(s)T(s) SPR: frequency domain (16), (20)", True, lambda: check_spr_frequency(ct.tf(err_sys()))),

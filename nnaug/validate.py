@@ -197,11 +197,13 @@ RULES: dict[str, Rule] = {
                                   _finite(p) or (isinstance(p, list) and len(p) == 2 and all(map(_finite, p)))
                                   for p in x)),
     "compensator.r": integer(1, 10),
+    "compensator.model*": COPY,
     "compensator.k": number(nonzero=True),
     "compensator.num_dc": POLYNOMIAL,
     "compensator.num_ad": POLYNOMIAL,
     "compensator.den": POLYNOMIAL,
     "spr.compensator.*": COPY,
+    "spr.model*": COPY,
     "spr.r": integer(1, 10),
     "spr.T": Rule("must be a list of 2 or more finite numbers, the first != 0 (T^-1 strictly proper)",
                   lambda x: POLYNOMIAL.test(x) and len(x) >= 2),

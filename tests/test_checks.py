@@ -74,13 +74,26 @@ def test_design_numbers_are_those_of_design_md(paper_checks):
     assert by_name(paper_checks["fig6"], "observability").values["frequencies"] == []
 
 
+def test_model_based_error_dynamics_of_fig12(compose_cfg):
+    """fig12's compensator is designed for D_m(s) D_dc + N_dc (compensator.model): the checks use that
+    error base, and its error dynamics have the configured poles."""
+    cfg = compose_cfg(["experiment=fig12"])
+    checks = app.check_design(cfg)
+    assert not [(c.name, c.detail) for c in checks if c.failed]
+    c = by_name(checks, "error dynamics")
+    assert "D_m D_dc" in c.name
+    roots = np.sort_complex([complex(*z) for z in c.values["roots"]])
+    np.testing.assert_allclose(roots, np.sort_complex(np.array(cfg.compensator.poles, dtype=float)), rtol=1e-6)
+    assert by_name(checks, "contraction").passed  # r = 4: dh_r/du and D_r are close
+
+
 def test_kyp_solution_satisfies_eq_28(paper_checks):
     """P, Q > 0 solve A^T P + P A + Q = 0, P B = C^T on the realisation (26)-(27) of G T."""
     with_names = by_name(paper_checks["fig7"], "G(s)T(s) SPR: KYP").values
     P, Q = np.array(with_names["P"]), np.array(with_names["Q"])
     from nnaug.linear import error_compensator, spr_filter
 
-    sys_ = K.error_system(error_compensator(), spr_filter(), 2)
+    sys_ = K.error_system(error_compensator(), spr_filter(), np.array([1.0, 0.0, 0.0]))
     A, B, C = sys_.A, sys_.B, sys_.C
     assert A.shape == (4, 4)  # nonminimal: D_dc is a pole of both blocks
     np.testing.assert_allclose(A.T @ P + P @ A + Q, 0, atol=1e-9 * np.abs(Q).max())

@@ -136,6 +136,7 @@ def test_cli_uncompilable_approximator_runs_as_python(cli_runs):
     assert "uncompiled" not in output
 
 
+@pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")
 @pytest.mark.parametrize("cls", [CosineFeatures, QuadraticFeatures])
 def test_script_and_python_give_the_same_run(cls, caplog):
     """AugmentedLoop.script=True (compiled when TorchScript can, else plain Python with a warning) and

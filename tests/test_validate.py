@@ -106,7 +106,7 @@ BAD = [  # (override, expected start of the one-line refusal)
     ("update_law.gamma=-1", "update_law.gamma=-1: must be a finite number >= 0"),
     ("update_law.gamma=[50,100]", "update_law.gamma=[50, 100]: must be one value, or one a member (1: sim.batch"),
     ("sim.batch=0", "sim.batch=0: must be an integer in [1, 10000000]"),
-    ("sim.batch=300", "sim.batch=300: must be <= 333: at most 1e+07 recorded samples of all members"),
+    ("sim.batch=400", "sim.batch=400: must be <= 333: at most 1e+07 recorded samples of all members"),
     ("sim.record_every=0", "sim.record_every=0: must be an integer in [1, 10000000]"),
     ("batch.mode=cross", "batch.mode='cross': must be one of 'grid', 'zip'"),
     ("+batch.values={plant.K:[1,2]}", "batch.values.plant.K: not a per-member parameter"),
