@@ -174,6 +174,10 @@ CLAIMS = [
           over=("phases", "last_20s", "rms_ytilde"), over_experiment="sat01_no_hedge"),
     Claim("sat01_hedge", "... and the NN weights stay bounded", ("w_norm_final",), "<=", 10.0),
     Claim("sat01_hedge", "... and so does the commanded control", ("phases", "last_20s", "max_abs_u"), "<=", 1.0),
+    Claim("fig12", "Non-collocated (middle disk): the LQG controller alone performs very poorly on the true plant",
+          ("baseline", "last_8s", "rms_y_ynom"), ">=", 8.0),
+    Claim("fig12", "... and the augmented controller tracks far better (the paper: similar to Fig. 7)",
+          ("ratio", "last_8s", "rms_y_ynom"), "<=", 0.2),
 ]
 
 

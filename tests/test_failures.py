@@ -1,6 +1,7 @@
 """Runs that fail: divergence (NaN/Inf or the state bound), interruption (SIGINT/SIGTERM), refused
 configurations, sweeps that go on, and atomic results. The CLI is tested as a subprocess only."""
 
+import csv
 import json
 import math
 import os
@@ -164,7 +165,7 @@ def cli(tmp_path_factory):
     procs = {name: (root / name, start(root / name, *ov)) for name, ov in runs.items()}
     sweep = root / "sweep"
     procs["sweep"] = (sweep, subprocess.Popen(
-        [*command(), "-m", "experiment=fig6", "sim.t_final=0.5", "update_law.integrator=euler",
+        [*command(), "-m", "experiment=fig6", "sim.t_final=0.5", "baseline=false", "update_law.integrator=euler",
          "update_law.gamma=1e12,100,-1", f"hydra.sweep.dir={sweep}"], cwd=root, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True))
     out = {}
@@ -226,6 +227,8 @@ def test_sweep_goes_on_past_failed_runs(cli):
     assert rc == 3, stderr[-2000:]
     statuses = [json.loads((sweep / str(i) / "metrics.json").read_text())["status"] for i in range(3)]
     assert statuses == ["diverged", "ok", "invalid"]
+    with open(sweep / "summary.csv", newline="") as f:
+        assert [row["status"] for row in csv.DictReader(f)] == statuses
     assert "nnaug: update_law.gamma=-1: must be a finite number >= 0" in stderr
     assert "Traceback" not in stderr
 

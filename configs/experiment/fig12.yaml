@@ -14,10 +14,7 @@ plant:
   J: [0.010381, 0.010381, 0.015572]  # J3 = 1.5 J
   output_disk: 2
 checks:
-  r: 4
-  # nnaug.checks tests (16), (20) and (28) with the error base s^r; this design uses the model's D_m(s)
-  # (compensator.model), for which those three report FAIL although G T is SPR (nnaug.design.compensator_spr_test)
-  strict: false
+  r: 4               # the checks use the model's D_m(s) as error base when compensator.model is set
 compensator:
   # error dynamics D_m D_dc + N_dc: with s^r the 1/s^4 chain is far from the model below its 19.6 rad/s mode, and no
   # choice of poles keeps the loop with W = 0 stable on the true plant while following y_m
