@@ -4,9 +4,7 @@ import json
 
 import numpy as np
 import pytest
-import torch
 from hydra import compose, initialize_config_dir
-from hydra.utils import instantiate
 
 from nnaug import batch
 from nnaug.app import build_loop, config_dir, run, simulate
