@@ -50,12 +50,16 @@ def middle_disk_model(J: float = 0.010381, K: float = 2.6574, B: float = 0.00185
 
 
 def relative_degree(sys: ct.StateSpace) -> tuple[int, float]:
-    r"""Relative degree :math:`r` and :math:`D_r = C A^{r-1} B` of a SISO model (eq. 6)."""
+    r"""Relative degree :math:`r` and :math:`D_r = C A^{r-1} B` of a SISO model (eq. 6).
+
+    :math:`C A^k B` counts as zero below :math:`10^{-12}\,\|C\|\|A^k\|\|B\|`, so the result does not
+    depend on the scale of the model's gains.
+    """
     C, A, B = sys.C[:1], sys.A, sys.B[:, :1]
     Ak = np.eye(A.shape[0])
     for r in range(1, A.shape[0] + 1):
         D_r = float((C @ Ak @ B).item())
-        if abs(D_r) > 1e-12:
+        if abs(D_r) > 1e-12 * np.linalg.norm(C) * np.linalg.norm(Ak) * np.linalg.norm(B):
             return r, D_r
         Ak = Ak @ A
     raise ValueError("the plant model has no relative degree: C A^k B = 0 for every k")
