@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import (DT, LEAD_FIG6, LEAD_FIG7, grid, make_loop, rel_rms, run, sampled_response, square_wave,
+from helpers import (DT, eta_from_signals, LEAD_FIG6, LEAD_FIG7, grid, make_loop, rel_rms, run, sampled_response, square_wave,
                      zoh_response)
 from nnaug.approximators import GaussianRBF
 from nnaug.features import DelayedIO
@@ -126,18 +126,7 @@ def rebuild_adaptive_path(sig, features, centers, width, spr_T, gamma, sigma, on
     W+ = e^{-Gamma sigma dt} W - (1 - e^{-Gamma sigma dt})/sigma y_ad phi_f, only while on.
     """
     T = len(sig["t"])
-    d = round(features.delay / DT)
-
-    def lagged(x, lag):
-        out = np.zeros(T)
-        out[lag:] = x[:T - lag]
-        return out
-
-    cols = [np.ones(T)] if features.bias else []
-    cols += [sig[f"x_m[{i}]"] / s for i, s in enumerate(features.scale_x_m)]
-    cols += [lagged(sig["u"], 1 + i * d) / features.scale_u for i in range(features.n_u)]
-    cols += [lagged(sig["y"], i * d) / features.scale_y for i in range(features.n_y)]
-    eta = np.stack(cols, 1)
+    eta = eta_from_signals(sig, features)
     phi = np.exp(-((eta[:, None, :] - centers[None]) ** 2).sum(-1) / (2 * width))
     spr = ct.c2d(spr_filter(spr_T), DT, "zoh")
     # phi_f over the samples where the element is on: per window if realigning, else concatenated
