@@ -9,6 +9,7 @@ linear, plus the approximator, the friction law, the actuator, the SPR filter an
 """
 
 
+import contextlib
 import logging
 import warnings
 from dataclasses import dataclass
@@ -258,10 +259,10 @@ class AugmentedLoop(nn.Module):
 
     def _realignment(self, sys: ct.StateSpace, model: ct.StateSpace, compensator: list[str]) -> np.ndarray:
         """``R`` with ``x <- x R^T`` putting the model at rest with output y and the compensator at rest."""
-        rest = scipy.linalg.null_space(model.A)
-        gain = model.C[0] @ rest
         if not self.realign:
             return np.eye(sys.nstates)
+        rest = scipy.linalg.null_space(model.A)
+        gain = model.C[0] @ rest
         if rest.size == 0 or np.allclose(gain, 0):
             raise ValueError("adaptive.realign=true: the plant model has no rest state with nonzero output; "
                              "set adaptive.realign=false")
@@ -331,54 +332,52 @@ class AugmentedLoop(nn.Module):
             if members not in (1, batch):
                 raise ValueError(f"{part}: {members} per-member values for a batch of {batch}")
         stepper = self._compiled()
-        flush = torch.set_flush_denormal(True)  # subnormal floats (far RBF tails) slow every op 2-10x
+        with _flushed_subnormals():  # subnormal floats (far RBF tails) slow every op 2-10x
 
-        n_rec = -(-T // record_every)
-        cols = torch.tensor([*range(n_x + 1, self.width), self.columns["u"]], device=device)
-        rec = torch.empty(n_rec, batch, len(cols), dtype=dtype, device=device)
-        w_norm = torch.empty(n_rec, batch, dtype=dtype, device=device)
-        finite = torch.ones(batch, dtype=torch.bool, device=device)
-        t_div: list[float | None] = [None] * batch
-        snapshots: list[tuple[int, np.ndarray]] = []
+            n_rec = -(-T // record_every)
+            cols = torch.tensor([*range(n_x + 1, self.width), self.columns["u"]], device=device)
+            rec = torch.empty(n_rec, batch, len(cols), dtype=dtype, device=device)
+            w_norm = torch.empty(n_rec, batch, dtype=dtype, device=device)
+            finite = torch.ones(batch, dtype=torch.bool, device=device)
+            t_div: list[float | None] = [None] * batch
+            snapshots: list[tuple[int, np.ndarray]] = []
 
-        for k0 in range(0, T, C):
-            n = min(C, T - k0)
-            for s0, s1 in _segments(mode, k0, k0 + n):
-                m = mode[s0]
-                if m & 1 and self.realign and s0 > 0 and not mode[s0 - 1] & 1:
-                    X[s0 - k0].copy_(X[s0 - k0] @ self.R.T)
-                    for z in zf:
-                        z.zero_()
-                params, zf = stepper(s0, s1 - s0, L + s0 - k0, bool(m & 1), M[m], E[s0:s1], E_vd[s0:s1], gain_m1,
-                                     rows, X, Xv, v, y_ad,
-                                     u_lin, deficit, sample, line.slots, line.rows, line.S, line.d, line.n_slots,
-                                     W_rows, params, zf, self.b_nu, self.b_d, self.b_res)
-                seg = range(L + s0 - k0, L + s1 - k0)
-                w_row[seg.start:seg.stop] = seg if m & 1 else [w_row[seg.start - 1]] * len(seg)
-            r0, r1 = k0 // record_every, (k0 + n - 1) // record_every + 1
-            rec[r0:r1] = H[L:L + n:record_every].index_select(2, cols)
-            w_norm[r0:r1] = torch.linalg.vector_norm(W_hist[w_row[L:L + n:record_every]], dim=2)
-            if weights_every:
-                ks = range(-(-k0 // weights_every) * weights_every, k0 + n, weights_every)
-                snapshots += [(k, W_hist[w_row[L + k - k0]].cpu().numpy()) for k in ks]
-            params[0] = W_rows[0].copy_(params[0])
-            w_row = [0] * (L + C)
-            bad = ~torch.isfinite(H[L:L + n]).all(2) | (H[L:L + n, :, :n_x].abs() > divergence_bound).any(2)
-            if bad.any():
-                for b in (bad.any(0) & finite).nonzero().flatten().tolist():
-                    t_div[b] = float(t[k0 + int(bad[:, b].nonzero()[0])])
-                finite &= ~bad.any(0)
-                if not finite.any():
+            for k0 in range(0, T, C):
+                n = min(C, T - k0)
+                for s0, s1 in _segments(mode, k0, k0 + n):
+                    m = mode[s0]
+                    if m & 1 and self.realign and s0 > 0 and not mode[s0 - 1] & 1:
+                        X[s0 - k0].copy_(X[s0 - k0] @ self.R.T)
+                        for z in zf:
+                            z.zero_()
+                    params, zf = stepper(s0, s1 - s0, L + s0 - k0, bool(m & 1), M[m], E[s0:s1], E_vd[s0:s1], gain_m1,
+                                         rows, X, Xv, v, y_ad,
+                                         u_lin, deficit, sample, line.slots, line.rows, line.S, line.d, line.n_slots,
+                                         W_rows, params, zf, self.b_nu, self.b_d, self.b_res)
+                    seg = range(L + s0 - k0, L + s1 - k0)
+                    w_row[seg.start:seg.stop] = seg if m & 1 else [w_row[seg.start - 1]] * len(seg)
+                r0, r1 = k0 // record_every, (k0 + n - 1) // record_every + 1
+                rec[r0:r1] = H[L:L + n:record_every].index_select(2, cols)
+                w_norm[r0:r1] = torch.linalg.vector_norm(W_hist[w_row[L:L + n:record_every]], dim=2)
+                if weights_every:
+                    ks = range(-(-k0 // weights_every) * weights_every, k0 + n, weights_every)
+                    snapshots += [(k, W_hist[w_row[L + k - k0]].cpu().numpy()) for k in ks]
+                params[0] = W_rows[0].copy_(params[0])
+                w_row = [0] * (L + C)
+                bad = ~torch.isfinite(H[L:L + n]).all(2) | (H[L:L + n, :, :n_x].abs() > divergence_bound).any(2)
+                if bad.any():
+                    for b in (bad.any(0) & finite).nonzero().flatten().tolist():
+                        t_div[b] = float(t[k0 + int(bad[:, b].nonzero()[0])])
+                    finite &= ~bad.any(0)
+                    if not finite.any():
+                        T = k0 + n
+                        break
+                H[:L] = H[L + n - L:L + n].clone()
+                if progress is not None:
+                    progress(k0 + n, T)
+                if stop is not None and stop():
                     T = k0 + n
                     break
-            H[:L] = H[L + n - L:L + n].clone()
-            if progress is not None:
-                progress(k0 + n, T)
-            if stop is not None and stop():
-                T = k0 + n
-                break
-        if flush:
-            torch.set_flush_denormal(False)
         n_done = -(-T // record_every)
         sig = {name: rec[:n_done, :, i].T.cpu().numpy() for i, name in enumerate([*self.outputs, "deficit", "u"])}
         sig["w_norm"] = w_norm[:n_done].T.cpu().numpy()
@@ -394,6 +393,17 @@ class AugmentedLoop(nn.Module):
             return Trajectory(sig, status, t_div)
         times = t[[k for k, _ in snapshots]].cpu().numpy()
         return Trajectory(sig, status, t_div, times, np.stack([w for _, w in snapshots]))
+
+
+@contextlib.contextmanager
+def _flushed_subnormals():
+    """Flush subnormal floats to zero while the loop runs, and restore the default however it ends."""
+    flushing = torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        if flushing:
+            torch.set_flush_denormal(False)
 
 
 def _segments(mode: list[int], k0: int, k1: int):
