@@ -52,7 +52,7 @@ metrics:
 
 tensorboard:          # <run dir>/tb; `tensorboard --logdir runs` (README: TensorBoard)
   every: 0.01        # seconds of simulated time between logged scalars
-  weights_every: 0.1 # seconds of simulated time between histograms of the weights W; 0: none
+  weights_every: 0.1 # seconds of simulated time between histograms of the adapted parameters (W, V); 0: none
 
 hydra:
   run:

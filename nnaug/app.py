@@ -136,7 +136,7 @@ def until(traj: Trajectory, t_end: float) -> Trajectory:
     sig = {k: v[..., :np.searchsorted(traj.signals["t"], t_end)] for k, v in traj.signals.items()}
     m = 0 if traj.weights is None else int(np.searchsorted(traj.weight_times, t_end))
     return replace(traj, signals=sig, weight_times=traj.weight_times[:m] if m else None,
-                   weights=traj.weights[:m] if m else None)
+                   weights={name: w[:m] for name, w in traj.weights.items()} if m else None)
 
 
 def run(cfg: DictConfig, run_dir: Path, stop=None) -> dict:

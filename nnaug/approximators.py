@@ -24,7 +24,8 @@ class Approximator(nn.Module, abc.ABC):
 
     The parameters :math:`\theta` are state, owned by the loop, changed only by an update law
     (they are not ``nn.Parameter``). The first is always the output-layer weights :math:`\hat W`
-    (B, n_basis), whose norm the loop records.
+    (B, n_basis), whose norm the loop records; ``param_names`` names them, one per parameter, for
+    their histograms (``weights/<name>`` in TensorBoard).
 
     Subclasses set ``n_basis`` and implement :meth:`forward`; ``members`` is the number of batch
     members with their own fixed structure (e.g. centres), 1 if all share it. To run at full speed
@@ -34,6 +35,7 @@ class Approximator(nn.Module, abc.ABC):
 
     n_basis: int
     members: int = 1
+    param_names: tuple[str, ...] = ("W",)
 
     def init_params(self, batch: int, dtype: torch.dtype, device) -> list[torch.Tensor]:
         """Initial parameters, each with a leading batch dimension; zero weights by default."""
@@ -163,6 +165,8 @@ class SingleHiddenLayer(Approximator):
     seed : int or sequence of int
         Seed of :math:`\hat V(0)`, one per batch member if a sequence.
     """
+
+    param_names = ("W", "V")
 
     def __init__(self, n_eta: int, n_hidden: int = 10, activation: str = "sigmoid", slope: float = 1.0,
                  bias_unit: float = 1.0, init_scale: float = 0.5, seed=0):

@@ -49,9 +49,10 @@ class Trajectory:
     signals: dict[str, np.ndarray]
     status: list[str]
     t_diverged: list[float | None]
-    #: snapshots of the weights every ``weights_every`` samples: times (S,) and weights (S, B, n_basis)
+    #: snapshots of the adapted parameters every ``weights_every`` samples: times (S,) and, for each
+    #: name of ``Approximator.param_names``, the parameter (S, B, ...)
     weight_times: np.ndarray | None = None
-    weights: np.ndarray | None = None
+    weights: dict[str, np.ndarray] | None = None
 
 
 class Stepper(nn.Module):
@@ -94,9 +95,11 @@ class Stepper(nn.Module):
                 sample: list[torch.Tensor], slots: list[list[torch.Tensor]],
                 line_rows: list[torch.Tensor], S: list[torch.Tensor], d: int, n_slots: int,
                 W_hist: list[torch.Tensor], params: list[torch.Tensor], zf: list[torch.Tensor], b_nu: torch.Tensor,
-                b_d: torch.Tensor, b_res: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+                b_d: torch.Tensor, b_res: torch.Tensor, snap_every: int,
+                snaps: list[list[torch.Tensor]]) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         """Samples ``k0 .. k0+n-1`` into history rows ``p0 ..``; returns the new parameters and filter
-        states. The output weights after the sample in row ``p`` are written to ``W_hist[p]``.
+        states. The output weights after the sample in row ``p`` are written to ``W_hist[p]``, and
+        with ``snap_every`` > 0 parameter ``j`` after sample ``k = i snap_every`` to ``snaps[j][i]``.
 
         ``E`` holds the exogenous terms of these samples only; when ``E_vd`` is not empty, member
         ``b`` gets ``gain_m1[b]`` times more of the disturbance's share ``E_vd``.
@@ -121,6 +124,9 @@ class Stepper(nn.Module):
             else:
                 self.apply_actuator(Xv[p], u_lin[p], u_lin[p][:, 0], False, deficit[p], b_d)
                 self.apply_friction(X[p], v[p], b_res)
+            if snap_every > 0 and k % snap_every == 0:
+                for j in range(len(params)):
+                    snaps[j][k // snap_every].copy_(params[j])
         return params, zf
 
 
@@ -283,8 +289,8 @@ class AugmentedLoop(nn.Module):
         """Simulate the loop over the grid ``t`` (T,) with the exogenous signals given on it.
 
         ``linear_on`` and ``adaptive_on`` (T,) are the schedule. Returns every ``record_every``-th
-        sample of each signal as (B, T_rec) numpy arrays, and with ``weights_every`` > 0 the weights
-        every that many samples. A member diverges at its first sample with a signal that is not
+        sample of each signal as (B, T_rec) numpy arrays, and with ``weights_every`` > 0 the adapted
+        parameters every that many samples. A member diverges at its first sample with a signal that is not
         finite or a state with ``|x| > divergence_bound``; the run stops early when all have, or
         after the chunk of samples in which ``stop()`` (if given) first returns true.
         ``V_d_gain`` (B,) scales the disturbance of each member.
@@ -325,6 +331,13 @@ class AugmentedLoop(nn.Module):
         params = self.approximator.init_params(batch, dtype, device)
         params[0] = W_rows[0].copy_(params[0])
         w_row = [0] * (L + C)
+        names = self.approximator.param_names
+        if len(names) != len(params):
+            raise ValueError(f"{type(self.approximator).__name__}.param_names={names}: "
+                             f"needs one name for each of its {len(params)} parameters")
+        n_snap = -(-T // weights_every) if weights_every else 0
+        snap_store = [torch.zeros(n_snap, *p.shape, dtype=dtype, device=device) for p in params]
+        snaps = [list(s.unbind(0)) for s in snap_store]
         zf = [self.spr.initial(p) for p in params]
         self.update_law.prepare(self.dt, batch)
         for part in ("approximator", "plant"):
@@ -340,7 +353,6 @@ class AugmentedLoop(nn.Module):
             w_norm = torch.empty(n_rec, batch, dtype=dtype, device=device)
             finite = torch.ones(batch, dtype=torch.bool, device=device)
             t_div: list[float | None] = [None] * batch
-            snapshots: list[tuple[int, np.ndarray]] = []
 
             for k0 in range(0, T, C):
                 n = min(C, T - k0)
@@ -353,15 +365,12 @@ class AugmentedLoop(nn.Module):
                     params, zf = stepper(s0, s1 - s0, L + s0 - k0, bool(m & 1), M[m], E[s0:s1], E_vd[s0:s1], gain_m1,
                                          rows, X, Xv, v, y_ad,
                                          u_lin, deficit, sample, line.slots, line.rows, line.S, line.d, line.n_slots,
-                                         W_rows, params, zf, self.b_nu, self.b_d, self.b_res)
+                                         W_rows, params, zf, self.b_nu, self.b_d, self.b_res, weights_every, snaps)
                     seg = range(L + s0 - k0, L + s1 - k0)
                     w_row[seg.start:seg.stop] = seg if m & 1 else [w_row[seg.start - 1]] * len(seg)
                 r0, r1 = k0 // record_every, (k0 + n - 1) // record_every + 1
                 rec[r0:r1] = H[L:L + n:record_every].index_select(2, cols)
                 w_norm[r0:r1] = torch.linalg.vector_norm(W_hist[w_row[L:L + n:record_every]], dim=2)
-                if weights_every:
-                    ks = range(-(-k0 // weights_every) * weights_every, k0 + n, weights_every)
-                    snapshots += [(k, W_hist[w_row[L + k - k0]].cpu().numpy()) for k in ks]
                 params[0] = W_rows[0].copy_(params[0])
                 w_row = [0] * (L + C)
                 bad = ~torch.isfinite(H[L:L + n]).all(2) | (H[L:L + n, :, :n_x].abs() > divergence_bound).any(2)
@@ -389,10 +398,11 @@ class AugmentedLoop(nn.Module):
         sig["delta"] = sig["u"] + deficit
         sig["u_h"] = -deficit if self.hedge else np.zeros_like(deficit)
         status = ["ok" if f else "diverged" for f in finite.tolist()]
-        if not snapshots:
+        if not weights_every:
             return Trajectory(sig, status, t_div)
-        times = t[[k for k, _ in snapshots]].cpu().numpy()
-        return Trajectory(sig, status, t_div, times, np.stack([w for _, w in snapshots]))
+        n_snap = -(-T // weights_every)
+        return Trajectory(sig, status, t_div, t[:T:weights_every].cpu().numpy(),
+                          {name: s[:n_snap].cpu().numpy() for name, s in zip(names, snap_store)})
 
 
 @contextlib.contextmanager

@@ -37,8 +37,8 @@ SCALARS = {"signals/y": "y", "signals/y_m": "y_m", "signals/y_c": "y_c", "signal
 #: custom-scalars charts: title -> tags drawn together
 CHARTS = {"output: y, y_m, y_c, y_nom (rad)": ["signals/y", "signals/y_m", "signals/y_c", "signals/y_nom"],
           "control: u, delta, u_h (V)": ["control/u", "control/delta", "control/u_h"]}
-#: histogram tag of the weights
-WEIGHTS = "weights/W"
+#: histogram tag of the adapted parameter ``name`` (``W``, ``V``, ...)
+WEIGHTS = "weights/{}"
 #: buckets of a weight histogram (TensorBoard's viewer re-bins to about 30)
 BINS = 20
 
@@ -151,17 +151,18 @@ def histograms(w: np.ndarray, bins: int = BINS) -> list[HistogramProto | None]:
             for i in range(len(w))]
 
 
-def log_weights(writer: SummaryWriter, times: np.ndarray, weights: np.ndarray, dt: float) -> None:
-    """Histograms of the weight snapshots ``weights`` (S, B, n_basis) taken at ``times`` (S,).
+def log_weights(writer: SummaryWriter, times: np.ndarray, weights: Mapping[str, np.ndarray], dt: float) -> None:
+    """Histograms of the parameter snapshots ``weights[name]`` (S, B, ...) taken at ``times`` (S,),
+    tagged ``weights/<name>``.
 
     The step is the sample index, as for the scalars; a non-finite snapshot is left out.
     """
-    S, batch, n = weights.shape
-    hists = histograms(weights.reshape(S * batch, n))
+    S, batch = len(times), next(iter(weights.values())).shape[1]
+    hists = {name: histograms(w.reshape(S * batch, -1)) for name, w in weights.items()}
     events = []
     for s, step in enumerate(_steps(times, dt)):
-        values = [Summary.Value(tag=_tag(WEIGHTS, b, batch), histo=h)
-                  for b, h in enumerate(hists[s * batch:(s + 1) * batch]) if h is not None]
+        values = [Summary.Value(tag=_tag(WEIGHTS.format(name), b, batch), histo=h)
+                  for name, hs in hists.items() for b, h in enumerate(hs[s * batch:(s + 1) * batch]) if h is not None]
         if values:
             events.append(Event(wall_time=float(times[s]), step=step, summary=Summary(value=values)))
     write_events(writer, events, "weights")

@@ -59,11 +59,11 @@ def schedule(t: torch.Tensor, linear=True, adaptive=False):
     return mask(linear), mask(adaptive)
 
 
-def run(loop, t, y_c, V_d=None, linear=True, adaptive=False, batch=1, record_every=1, squeeze=True):
+def run(loop, t, y_c, V_d=None, linear=True, adaptive=False, batch=1, record_every=1, squeeze=True, weights_every=0):
     """Run the loop; returns ``(signals, trajectory)``, the signals of member 0 as (T,) if ``squeeze``."""
     V_d = torch.zeros_like(t) if V_d is None else V_d
     lin, ad = schedule(t, linear, adaptive)
-    traj = loop.run(t, y_c, V_d, lin, ad, batch=batch, record_every=record_every)
+    traj = loop.run(t, y_c, V_d, lin, ad, batch=batch, record_every=record_every, weights_every=weights_every)
     if not squeeze:
         return traj.signals, traj
     return {k: (v[0] if v.ndim == 2 else v) for k, v in traj.signals.items()}, traj
@@ -216,7 +216,8 @@ def naive_projection(gamma, w_max, gamma_v=None, v_max=None, epsilon=0.1, dt=DT)
 
 
 def rebuild_adaptive_path(sig, eta, on, forward, law, params0, spr_T=(1.0, 1.0), dt=DT, realign=True):
-    """nu_ad(k) and ||W(k+1)|| of one member from its recorded signals and the equations.
+    """nu_ad(k), ||W(k+1)|| and the parameters after sample k, each (T, ...), of one member from its
+    recorded signals and the equations.
 
     At each sample with the element on: ``nu, rho = forward(eta(k), theta)``, ``theta = law(theta, y_ad(k),
     rho_f(k))`` with ``rho_f = T^-1(s) rho`` sampled (python-control's c2d; its output at k sees rho up to
@@ -228,6 +229,7 @@ def rebuild_adaptive_path(sig, eta, on, forward, law, params0, spr_T=(1.0, 1.0),
     z = [np.zeros((A.shape[0],) + p.shape) for p in params]
     T = len(on)
     nu, w_norm = np.zeros(T), np.zeros(T)
+    thetas = [np.zeros((T,) + p.shape) for p in params]
     for k in range(T):
         if on[k]:
             if realign and k > 0 and not on[k - 1]:
@@ -237,4 +239,6 @@ def rebuild_adaptive_path(sig, eta, on, forward, law, params0, spr_T=(1.0, 1.0),
             params = law(params, float(sig["y_ad"][k]), rho_f)
             z = [np.tensordot(A, zi, axes=1) + Bf[:, 0].reshape((-1,) + (1,) * r.ndim) * r for zi, r in zip(z, rho)]
         w_norm[k] = np.linalg.norm(params[0])
-    return nu, w_norm
+        for theta, p in zip(thetas, params):
+            theta[k] = p
+    return nu, w_norm, thetas

@@ -17,6 +17,7 @@ from nnaug.linear import lead_controller
 from nnaug.update_laws import EModification, Projection, SigmaModification
 
 T_FINAL, T_ON = 2.5, 0.3
+SNAPSHOT_EVERY = 70  # samples; not a divisor of the loop's chunks
 
 #: the configs' defaults (configs/update_law/*.yaml)
 LAWS = {
@@ -36,7 +37,7 @@ def naive_forward(approx):
     return naive_single_hidden_layer("sigmoid", 1.0, 1.0)
 
 
-def fig7_like(approx, law, dtype=torch.float64):
+def fig7_like(approx, law, dtype=torch.float64, weights_every=0):
     """2.5 s of fig7's tracking phase, compressed: lead (omega_n = 5), a +-20 deg square wave of period 2 s,
     the four-tone disturbance, friction; the adaptive element on from 0.3 s. Returns (signals, traj, on)."""
     features = DelayedIO()
@@ -44,30 +45,35 @@ def fig7_like(approx, law, dtype=torch.float64):
                      controller=lead_controller(**LEAD_FIG7)).to(dtype)
     t = grid(T_FINAL)
     V_d = 0.4 * (torch.sin(t) + torch.sin(3 * t) + torch.sin(15.7 * t) + torch.sin(27.7 * t))
-    sig, traj = run(loop, t, square_wave(t, math.radians(20), math.radians(-20), 2.0), V_d, adaptive=lambda t: t >= T_ON)
+    sig, traj = run(loop, t, square_wave(t, math.radians(20), math.radians(-20), 2.0), V_d, adaptive=lambda t: t >= T_ON,
+                    weights_every=weights_every)
     return sig, traj, t.numpy() >= T_ON
 
 
 @pytest.mark.parametrize("law_name", list(LAWS))
 @pytest.mark.parametrize("approx_name", ["rbf", "shl"])
 def test_law_with_approximator_through_the_loop(approx_name, law_name, caplog):
-    """Finite signals, the element active, the stepper compiled, and nu_ad, ||W|| equal to the
-    equations rebuilt from the recorded signals (exact up to rounding)."""
+    """Finite signals, the element active, the stepper compiled, and nu_ad, ||W|| and the snapshots
+    of every parameter equal to the equations rebuilt from the recorded signals (exact up to rounding)."""
     features = DelayedIO()
     approx = approximator(approx_name, features.n_eta)
     make_law, make_naive = LAWS[law_name]
     with caplog.at_level(logging.WARNING, logger="nnaug.loop"):
-        sig, traj, on = fig7_like(approx, make_law())
+        sig, traj, on = fig7_like(approx, make_law(), weights_every=SNAPSHOT_EVERY)
     assert not [r for r in caplog.records if "uncompiled" in r.getMessage()]  # the TorchScript path ran
     assert traj.status == ["ok"]
     for name in ("y", "u", "y_m", "y_ad", "nu_ad", "nu_dc", "w_norm"):
         assert np.isfinite(sig[name]).all(), name
     assert sig["w_norm"][on].max() > 0.05 and np.abs(sig["nu_ad"]).max() > 0.05  # it adapted
     params0 = [p[0].numpy() for p in approx.init_params(1, torch.float64, "cpu")]
-    nu, w_norm = rebuild_adaptive_path(sig, eta_from_signals(sig, features), on, naive_forward(approx), make_naive(),
-                                       params0)
+    nu, w_norm, thetas = rebuild_adaptive_path(sig, eta_from_signals(sig, features), on, naive_forward(approx),
+                                               make_naive(), params0)
     np.testing.assert_allclose(sig["nu_ad"], nu, rtol=0, atol=1e-10)
     np.testing.assert_allclose(sig["w_norm"], w_norm, rtol=1e-10, atol=1e-13)
+    assert list(traj.weights) == list(approx.param_names)
+    np.testing.assert_allclose(traj.weight_times, sig["t"][::SNAPSHOT_EVERY], rtol=0, atol=0)
+    for snapshots, theta in zip(traj.weights.values(), thetas):
+        np.testing.assert_allclose(snapshots[:, 0], theta[::SNAPSHOT_EVERY], rtol=1e-10, atol=1e-13)
     if law_name == "projection":
         assert sig["w_norm"].max() <= 1.0
 
@@ -85,8 +91,8 @@ def test_tight_projection_bound_binds_and_holds(approx_name):
     assert w.max() > w_max / math.sqrt(1.1)  # the projection acts...
     assert (w > 0.99 * w_max).mean() > 0.3  # ...most of the time
     params0 = [p[0].numpy() for p in approx.init_params(1, torch.float64, "cpu")]
-    nu, w_ref = rebuild_adaptive_path(sig, eta_from_signals(sig, features), on, naive_forward(approx),
-                                      naive_projection(100.0, w_max), params0)
+    nu, w_ref, _ = rebuild_adaptive_path(sig, eta_from_signals(sig, features), on, naive_forward(approx),
+                                         naive_projection(100.0, w_max), params0)
     np.testing.assert_allclose(sig["nu_ad"], nu, rtol=0, atol=1e-10)
     np.testing.assert_allclose(w, w_ref, rtol=1e-10, atol=1e-13)
     assert w.max() <= w_max, f"max ||W|| - w_max = {w.max() - w_max:.3g}"

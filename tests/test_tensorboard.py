@@ -20,6 +20,8 @@ from helpers import grid, hydra_compose, make_loop, square_wave
 from nnaug import tblog
 from nnaug.tblog import SCALARS, WEIGHTS
 
+W_TAG = WEIGHTS.format("W")
+
 DT, T_FINAL = 1e-3, 2.0
 N = round(T_FINAL / DT)
 SCALAR_STRIDE, WEIGHT_STRIDE = 10, 100  # tensorboard.every = 0.01 s, tensorboard.weights_every = 0.1 s
@@ -60,22 +62,40 @@ def test_every_signal_is_logged_at_the_configured_rate(fig6):
             np.testing.assert_allclose([e.wall_time for e in events], z["t"][steps], rtol=0, atol=1e-9)
 
 
-def test_weight_histograms_every_n_steps_match_the_weights(fig6):
-    cfg, _, _, acc = fig6
-    events = acc.Histograms(WEIGHTS)
-    steps = [e.step for e in events]
-    np.testing.assert_array_equal(steps, np.arange(0, N, WEIGHT_STRIDE))
-    # same configuration, same seed: the loop gives the same weights again
-    traj, _ = nnaug.app.simulate(cfg, nnaug.app.build_loop(cfg), adaptive=True, weights_every=WEIGHT_STRIDE)
-    np.testing.assert_array_equal(np.round(traj.weight_times / DT), steps)
-    for event, w in zip(events, traj.weights[:, 0]):
+def assert_histograms_match(events, snapshots, steps):
+    """Histogram events at ``steps``, each the summary of the snapshot (member 0) it was taken from."""
+    assert [e.step for e in events] == list(steps)
+    for event, w in zip(events, snapshots[:, 0].reshape(len(snapshots), -1)):
         h = event.histogram_value
-        assert h.num == w.size == cfg.approximator.n_centers
+        assert h.num == w.size
         assert (h.min, h.max) == (w.min(), w.max())
         assert h.sum == pytest.approx(w.sum(), rel=1e-12, abs=1e-15)
         assert h.sum_squares == pytest.approx(w @ w, rel=1e-12, abs=1e-30)
         assert sum(h.bucket) == w.size and len(h.bucket) == tblog.BINS + 1 and h.bucket[0] == 0
-    assert np.abs(traj.weights[-1]).max() > 0  # the element has adapted: not a histogram of zeros
+
+
+def test_weight_histograms_every_n_steps_match_the_weights(fig6):
+    cfg, _, _, acc = fig6
+    steps = range(0, N, WEIGHT_STRIDE)
+    # same configuration, same seed: the loop gives the same weights again
+    traj, _ = nnaug.app.simulate(cfg, nnaug.app.build_loop(cfg), adaptive=True, weights_every=WEIGHT_STRIDE)
+    np.testing.assert_array_equal(np.round(traj.weight_times / DT), steps)
+    assert list(traj.weights) == ["W"] and traj.weights["W"].shape[2] == cfg.approximator.n_centers
+    assert_histograms_match(acc.Histograms(W_TAG), traj.weights["W"], steps)
+    assert np.abs(traj.weights["W"][-1]).max() > 0  # the element has adapted: not a histogram of zeros
+
+
+def test_both_layers_of_the_single_hidden_layer_network_are_histogrammed(tmp_path):
+    n = 500
+    cfg, _ = run(tmp_path, ["experiment=fig6", f"sim.t_final={n * DT}", "approximator=shl"])
+    acc = accumulate(tmp_path / "tb")
+    assert {WEIGHTS.format("W"), WEIGHTS.format("V")} <= set(acc.Tags()["histograms"])
+    traj, _ = nnaug.app.simulate(cfg, nnaug.app.build_loop(cfg), adaptive=True, weights_every=WEIGHT_STRIDE)
+    V = traj.weights["V"]
+    assert V.shape == (n // WEIGHT_STRIDE, 1, nnaug.app.build_loop(cfg).features.n_eta, cfg.approximator.n_hidden)
+    for name in ("W", "V"):
+        assert_histograms_match(acc.Histograms(WEIGHTS.format(name)), traj.weights[name], range(0, n, WEIGHT_STRIDE))
+    assert np.abs(V[-1] - V[0]).max() > 1e-6  # the hidden layer adapts
 
 
 def test_event_records_carry_tensorboards_checksums():
@@ -178,9 +198,9 @@ def test_batch_members_are_logged_and_laid_out_side_by_side(tmp_path):
         steps = np.array([e.step for e in ev])
         np.testing.assert_array_equal(steps, np.arange(0, n, SCALAR_STRIDE))
         np.testing.assert_allclose([e.value for e in ev], traj.signals["y"][b, steps], rtol=1e-6, atol=1e-30)
-        hist = acc.Histograms(f"member_{b}/{WEIGHTS}")
+        hist = acc.Histograms(f"member_{b}/{W_TAG}")
         assert [h.step for h in hist] == list(range(0, n, WEIGHT_STRIDE))
-        assert hist[-1].histogram_value.sum == pytest.approx(traj.weights[-1, b].sum(), rel=1e-12)
+        assert hist[-1].histogram_value.sum == pytest.approx(traj.weights["W"][-1, b].sum(), rel=1e-12)
     (event,) = acc.Tensors("custom_scalars__config__")
     layout = layout_pb2.Layout.FromString(event.tensor_proto.string_val[0])
     categories = {cat.title: {c.title: list(c.multiline.tag) for c in cat.chart} for cat in layout.category}
@@ -208,7 +228,7 @@ def test_diverged_run_keeps_its_events(tmp_path):
                 expected = z[key][steps].astype(np.float32)
             np.testing.assert_allclose([e.value for e in events], expected, rtol=1e-6, err_msg=tag)
     # the weight histograms up to the divergence, none after
-    hist = acc.Histograms(WEIGHTS)
+    hist = acc.Histograms(W_TAG)
     assert 0 < len(hist) <= -(-n // WEIGHT_STRIDE)
     assert [h.step for h in hist] == list(range(0, len(hist) * WEIGHT_STRIDE, WEIGHT_STRIDE))
     assert set(acc.Tags()["images"]) == {"plots/response", "plots/error"}
@@ -226,7 +246,7 @@ def test_run_that_raises_keeps_what_it_logged(tmp_path, monkeypatch):
     acc = accumulate(tmp_path / "tb")
     assert set(SCALARS) <= set(acc.Tags()["scalars"])
     assert len(acc.Scalars("signals/y")) == N // SCALAR_STRIDE
-    assert len(acc.Histograms(WEIGHTS)) == N // WEIGHT_STRIDE
+    assert len(acc.Histograms(W_TAG)) == N // WEIGHT_STRIDE
     assert len(acc.Tensors("custom_scalars__config__")) == 1  # went through the writer: closed, so flushed
     assert acc.Tags()["images"] == []  # logged after the figures: never reached
 

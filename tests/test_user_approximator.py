@@ -54,8 +54,9 @@ def formula_path(sig, approximator, features, on):
     else:
         forward = naive_quadratic(features.n_eta, approximator.scale)
     params0 = [np.zeros(approximator.n_basis)]
-    return rebuild_adaptive_path(sig, eta_from_signals(sig, features), on, forward, naive_sigma_mod(100.0, 0.5),
-                                 params0)
+    nu, w_norm, _ = rebuild_adaptive_path(sig, eta_from_signals(sig, features), on, forward,
+                                          naive_sigma_mod(100.0, 0.5), params0)
+    return nu, w_norm
 
 
 def in_process(overrides):
@@ -178,3 +179,18 @@ def test_fallback_warning_says_why(caplog):
     (record,) = [r for r in caplog.records if "uncompiled" in r.getMessage()]
     reason = record.getMessage().split("TorchScript failed", 1)[1].strip(" :()")
     assert reason, f"no reason given: {record.getMessage()!r}"
+
+
+def test_unnamed_extra_parameter_is_refused_with_its_class():
+    """A second adapted parameter without a name for its histograms: one line naming the class and
+    ``param_names``, before any sample is simulated."""
+    features = DelayedIO()
+
+    class TwoParameters(CosineFeatures):
+        def init_params(self, batch, dtype, device):
+            return [*super().init_params(batch, dtype, device), torch.zeros(batch, 2, dtype=dtype, device=device)]
+
+    loop = make_loop(features=features, approximator=TwoParameters(features.n_eta))
+    t = grid(0.05)
+    with pytest.raises(ValueError, match=r"^TwoParameters.param_names=\('W',\): needs one name for each of its 2 "):
+        run(loop, t, torch.zeros_like(t), adaptive=True)
