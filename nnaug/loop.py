@@ -11,6 +11,7 @@ linear, plus the approximator, the friction law, the actuator, the SPR filter an
 
 import contextlib
 import logging
+import math
 import warnings
 from dataclasses import dataclass
 
@@ -290,9 +291,10 @@ class AugmentedLoop(nn.Module):
 
         ``linear_on`` and ``adaptive_on`` (T,) are the schedule. Returns every ``record_every``-th
         sample of each signal as (B, T_rec) numpy arrays, and with ``weights_every`` > 0 the adapted
-        parameters every that many samples. A member diverges at its first sample with a signal that is not
-        finite or a state with ``|x| > divergence_bound``; the run stops early when all have, or
-        after the chunk of samples in which ``stop()`` (if given) first returns true.
+        parameters every that many samples. A member diverges at its first sample with a state that
+        is not finite or has ``|x| > divergence_bound``; its samples from then on are NaN. The run
+        stops early when all have, or after the chunk of samples in which ``stop()`` (if given)
+        first returns true.
         ``V_d_gain`` (B,) scales the disturbance of each member.
         """
         dtype, device = self.b_nu.dtype, self.b_nu.device
@@ -353,6 +355,7 @@ class AugmentedLoop(nn.Module):
             w_norm = torch.empty(n_rec, batch, dtype=dtype, device=device)
             finite = torch.ones(batch, dtype=torch.bool, device=device)
             t_div: list[float | None] = [None] * batch
+            k_div: dict[int, int] = {}
 
             for k0 in range(0, T, C):
                 n = min(C, T - k0)
@@ -373,21 +376,31 @@ class AugmentedLoop(nn.Module):
                 w_norm[r0:r1] = torch.linalg.vector_norm(W_hist[w_row[L:L + n:record_every]], dim=2)
                 params[0] = W_rows[0].copy_(params[0])
                 w_row = [0] * (L + C)
-                bad = ~torch.isfinite(H[L:L + n]).all(2) | (H[L:L + n, :, :n_x].abs() > divergence_bound).any(2)
-                if bad.any():
-                    for b in (bad.any(0) & finite).nonzero().flatten().tolist():
-                        t_div[b] = float(t[k0 + int(bad[:, b].nonzero()[0])])
-                    finite &= ~bad.any(0)
+                H[:L] = H[L + n - L:L + n].clone()
+                diverged = _first_diverged(H[L:L + n, :, :n_x], finite, divergence_bound)
+                if diverged is not None:
+                    for b, i in diverged.items():
+                        k_div[b], t_div[b] = k0 + i, float(t[k0 + i])
+                    finite[list(diverged)] = False
                     if not finite.any():
                         T = k0 + n
                         break
-                H[:L] = H[L + n - L:L + n].clone()
+                    # restart the diverged from rest: their samples from the divergence on are
+                    # masked, and non-finite members would keep the next chunks off the fast check
+                    dead = ~finite
+                    H[:L, dead] = 0.0
+                    for state in (*params, *zf, line.G):
+                        state[dead] = 0.0
                 if progress is not None:
                     progress(k0 + n, T)
                 if stop is not None and stop():
                     T = k0 + n
                     break
         n_done = -(-T // record_every)
+        for b, k in k_div.items():
+            rec[-(-k // record_every):, b] = w_norm[-(-k // record_every):, b] = float("nan")
+            for store in snap_store:
+                store[-(-k // weights_every) if weights_every else 0:, b] = float("nan")
         sig = {name: rec[:n_done, :, i].T.cpu().numpy() for i, name in enumerate([*self.outputs, "deficit", "u"])}
         sig["w_norm"] = w_norm[:n_done].T.cpu().numpy()
         sig["t"] = t[:T:record_every].cpu().numpy()
@@ -403,6 +416,20 @@ class AugmentedLoop(nn.Module):
         n_snap = -(-T // weights_every)
         return Trajectory(sig, status, t_div, t[:T:weights_every].cpu().numpy(),
                           {name: s[:n_snap].cpu().numpy() for name, s in zip(names, snap_store)})
+
+
+def _first_diverged(x: torch.Tensor, live: torch.Tensor, bound: float) -> dict[int, int] | None:
+    """``{member: first sample}`` of the ``live`` members whose states ``x`` (n, B, n_x) over a chunk
+    are not finite or exceed ``bound`` in magnitude somewhere; ``None`` when no state of any member does.
+
+    One global min/max settles the common case, ``None``. The recorded outputs are linear in the
+    states and the exogenous inputs, so finite states mean finite outputs.
+    """
+    lo, hi = (float(v) for v in torch.aminmax(x))
+    if math.isfinite(lo) and math.isfinite(hi) and max(-lo, hi) <= bound:
+        return None
+    bad = (~torch.isfinite(x) | (x.abs() > bound)).any(2) & live
+    return {b: int(bad[:, b].nonzero()[0]) for b in bad.any(0).nonzero().flatten().tolist()}
 
 
 @contextlib.contextmanager

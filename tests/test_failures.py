@@ -79,15 +79,22 @@ def test_divergence_bound_on_the_state():
 
 
 def test_diverged_member_is_masked_and_the_others_finish():
-    """A batch with gains [100, 1e12] (Euler): the second member diverges, the first runs to the end,
-    exactly as it runs alone."""
-    t = grid(1.0)
+    """A batch with gains [100, 1e12] (Euler): the second member diverges, its samples from then on
+    are NaN, and the first runs to the end exactly as it runs alone, over chunks (1000 samples) after
+    the one in which the second diverged."""
+    t = grid(2.5)
     y_c = square_wave(t, 0.35, 0.0, 10.0)
     pair = make_loop(update_law=SigmaModification(gamma=[100.0, 1e12], sigma=0.5, integrator="euler"))
-    sig, traj = run(pair, t, y_c, adaptive=True, batch=2, squeeze=False)
+    sig, traj = run(pair, t, y_c, adaptive=True, batch=2, squeeze=False, weights_every=10)
     assert traj.status == ["ok", "diverged"] and traj.t_diverged[0] is None
     assert 0 < traj.t_diverged[1] < 0.1
     assert sig["y"].shape == (2, len(t))
+    k = int(np.searchsorted(sig["t"], traj.t_diverged[1]))
+    for name in ("y", "u", "nu_ad", "w_norm"):
+        assert np.isnan(sig[name][1, k:]).all() and np.isfinite(sig[name][0]).all(), name
+    for name in ("y", "u", "nu_ad"):  # the weights blow up a sample or two before the states they drive
+        assert np.isfinite(sig[name][1, :k]).all(), name
+    assert np.isnan(traj.weights["W"][traj.weight_times >= traj.t_diverged[1], 1]).all()
     alone, _ = run(make_loop(update_law=SigmaModification(gamma=100.0, sigma=0.5, integrator="euler")), t, y_c,
                    adaptive=True)
     np.testing.assert_allclose(sig["y"][0], alone["y"], rtol=1e-12, atol=1e-15)
