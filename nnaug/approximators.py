@@ -102,7 +102,7 @@ class GaussianRBF(Approximator):
         A2 = (-1.0 / (2 * sigma)).expand(S, n_eta, int(n_centers)).contiguous()  # (S, n_eta, n_basis)
         self.register_buffer("centers", centers if self.batched else centers[0])
         self.register_buffer("M", M if self.batched else M[0])
-        self.register_buffer("b", b if self.batched else b[0, 0])
+        self.register_buffer("b", b if self.batched else b[0])  # (1, n_basis): no broadcast at B = 1
         self.register_buffer("A2", A2 if self.batched else A2[0])
 
     @staticmethod

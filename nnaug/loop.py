@@ -90,8 +90,8 @@ class Stepper(nn.Module):
             torch.sub(torch.clamp(u, -self.limit, self.limit), u, out=deficit)
             xv.addmm_(deficit, b_d)
 
-    def forward(self, k0: int, n: int, p0: int, adaptive: bool, M: torch.Tensor, E: list[torch.Tensor],
-                E_vd: list[torch.Tensor], gain_m1: torch.Tensor, rows: list[torch.Tensor], X: list[torch.Tensor], Xv: list[torch.Tensor], v: list[torch.Tensor],
+    def forward(self, k0: int, n: int, p0: int, adaptive: bool, M: torch.Tensor, inputs: list[torch.Tensor],
+                nxt: list[torch.Tensor], X: list[torch.Tensor], Xv: list[torch.Tensor], v: list[torch.Tensor],
                 y_ad: list[torch.Tensor], u_lin: list[torch.Tensor], deficit: list[torch.Tensor],
                 sample: list[torch.Tensor], slots: list[list[torch.Tensor]],
                 line_rows: list[torch.Tensor], S: list[torch.Tensor], d: int, n_slots: int,
@@ -102,20 +102,18 @@ class Stepper(nn.Module):
         states. The output weights after the sample in row ``p`` are written to ``W_hist[p]``, and
         with ``snap_every`` > 0 parameter ``j`` after sample ``k = i snap_every`` to ``snaps[j][i]``.
 
-        ``E`` holds the exogenous terms of these samples only; when ``E_vd`` is not empty, member
-        ``b`` gets ``gain_m1[b]`` times more of the disturbance's share ``E_vd``.
+        ``inputs[p]`` is ``[exogenous inputs | x]`` of row ``p``, ``nxt[p]`` the rest of the row, which
+        one product with ``M`` gives from ``inputs[p - 1]``.
 
         The actuator and friction act after ``nu_ad``, friction on the velocity that includes both.
         """
         for i in range(n):
             k, p = k0 + i, p0 + i
-            torch.addmm(E[i], X[p - 1], M, out=rows[p])
-            if len(E_vd) > 0:
-                rows[p].addr_(gain_m1, E_vd[i])
+            torch.mm(inputs[p - 1], M, out=nxt[p])
             row, slot = k % d, (k // d) % n_slots
             slots[row][slot].copy_(sample[p])
             if adaptive:
-                nu_ad, regressors = self.approximator(line_rows[row] @ S[slot], params)
+                nu_ad, regressors = self.approximator(torch.mm(line_rows[row], S[slot]), params)
                 Xv[p].addr_(nu_ad, b_nu)
                 self.apply_actuator(Xv[p], u_lin[p], nu_ad, True, deficit[p], b_d)
                 self.apply_friction(X[p], v[p], b_res)
@@ -189,11 +187,14 @@ class AugmentedLoop(nn.Module):
         i_om = plant.omega_index
         if sys.state_labels[i_om] != f"plant_x[{i_om}]":
             raise AssertionError("the plant's states must lead the fused state")
-        # row of the history: [x(k+1) | v(k+1) | outputs(k) | deficit(k)], v the friction-free
-        # velocity of disk 3; the linear part writes 0 as deficit
-        self.columns = {name: self.n_x + 1 + i for i, name in enumerate(self.outputs)}
-        self.columns["u"] = self._state_slice(sys, "delay").start  # u(k) is the delay's next state
-        self.width = self.n_x + 2 + len(self.outputs)
+        # row of the history: [e(k+1) | x(k+1) | v(k+1) | outputs(k) | deficit(k)], e the exogenous
+        # inputs (written ahead for each chunk), v the friction-free velocity of disk 3; the linear
+        # part writes 0 as deficit
+        self.n_e = len(INPUTS) - N_NONLINEAR
+        self.x_cols = slice(self.n_e, self.n_e + self.n_x)
+        self.columns = {name: self.x_cols.stop + 1 + i for i, name in enumerate(self.outputs)}
+        self.columns["u"] = self.n_e + self._state_slice(sys, "delay").start  # u(k) is the delay's next state
+        self.width = self.x_cols.stop + 2 + len(self.outputs)
         self.columns["deficit"] = self.width - 1
         # friction: x+ = x_free + f b_f with f = k (v - v_res); the term k v b_f (full stick) is
         # linear and folded into the matrices as x_free P, leaving -k v_res b_f per step
@@ -206,14 +207,15 @@ class AugmentedLoop(nn.Module):
         for (lc, ad), s in fused.items():
             stuck = lambda Bt: np.hstack([Bt @ P, Bt[:, i_om:i_om + 1]])  # noqa: E731
             row = lambda xv, out: np.hstack([xv, out, np.zeros((xv.shape[0], 1))])  # noqa: E731
-            self.register_buffer(f"M{lc}{ad}", torch.as_tensor(row(stuck(s.A.T), s.C.T)))
-            self.register_buffer(f"E{lc}{ad}", torch.as_tensor(row(stuck(s.B[:, ext].T), s.D[:, ext].T)))
+            # [e | x] -> [x+ | v+ | outputs | 0]
+            self.register_buffer(f"M{lc}{ad}", torch.as_tensor(np.vstack([row(stuck(s.B[:, ext].T), s.D[:, ext].T),
+                                                                         row(stuck(s.A.T), s.C.T)])))
         self.register_buffer("b_nu", torch.as_tensor(stuck(sys.B[:, :1].T)[0]))
         self.register_buffer("b_res", torch.as_tensor(sys.B[:, 1:2].T / g))
         self.register_buffer("b_d", torch.as_tensor(stuck(sys.B[:, 2:3].T)))
         self.plant_states, self.plant_output = blocks[0].nstates, blocks[0].C[0]
         self.register_buffer("R", torch.as_tensor(self._realignment(sys, model, [c.name for c in compensator])))
-        self.features_block = slice(self.n_x + 1, self.n_x + 1 + len(features.signals))
+        self.features_block = slice(self.x_cols.stop + 1, self.x_cols.stop + 1 + len(features.signals))
         self.stepper = Stepper(approximator, update_law, self.spr, plant.has_friction, self.v_c, self.v_s,
                                limit, self.D_r)
         self.script = True
@@ -301,26 +303,19 @@ class AugmentedLoop(nn.Module):
         T, L, n_w = len(t), 1, self.approximator.n_basis
         # chunk of steps between bookkeeping; its weight history stays under ~32 MB
         C = max(1, min(1000, 2**22 // (batch * n_w)) // record_every) * record_every
-        ext = torch.stack([y_c, V_d, torch.ones_like(t)], 1).to(dtype=dtype, device=device)
+        ext = torch.stack([y_c, V_d, torch.ones_like(t)], 1).to(dtype=dtype, device=device).unsqueeze(1)
+        if V_d_gain is not None:  # (T, B, n_e): each member's own disturbance
+            ext = ext * torch.stack([torch.ones_like(V_d_gain), V_d_gain, torch.ones_like(V_d_gain)], 1).to(ext)
         mode = (linear_on.long() * 2 + adaptive_on.long()).tolist()
-        E = torch.empty(T, self.width, dtype=dtype, device=device)
-        E_vd = torch.empty(T if V_d_gain is not None else 0, self.width, dtype=dtype, device=device)
-        M = {}
-        for lc in (0, 1):
-            for ad in (0, 1):
-                mask = torch.tensor([m == 2 * lc + ad for m in mode], device=device)
-                E[mask] = ext[mask] @ getattr(self, f"E{lc}{ad}")
-                if V_d_gain is not None:  # the disturbance's share, scaled per member by gain - 1
-                    E_vd[mask] = ext[mask, 1:2] * getattr(self, f"E{lc}{ad}")[1]
-                M[2 * lc + ad] = getattr(self, f"M{lc}{ad}")
-        E, E_vd = list(E.unbind(0)), list(E_vd.unbind(0))
-        gain_m1 = (torch.zeros(batch) if V_d_gain is None else V_d_gain - 1).to(dtype=dtype, device=device)
+        M = {2 * lc + ad: getattr(self, f"M{lc}{ad}") for lc in (0, 1) for ad in (0, 1)}
 
         H = torch.zeros(L + C, batch, self.width, dtype=dtype, device=device)
         rows = H.unbind(0)
-        n_x, i_v, i_yad = self.n_x, self.n_x, self.columns["y_ad"]
-        X = [row[:, :n_x] for row in rows]
-        Xv = [row[:, :n_x + 1] for row in rows]
+        x_cols, i_v, i_yad = self.x_cols, self.x_cols.stop, self.columns["y_ad"]
+        inputs = [row[:, :x_cols.stop] for row in rows]
+        nxt = [row[:, x_cols.start:] for row in rows]
+        X = [row[:, x_cols] for row in rows]
+        Xv = [row[:, x_cols.start:x_cols.stop + 1] for row in rows]
         v = [row[:, i_v:i_v + 1] for row in rows]
         y_ad = [row[:, i_yad:i_yad + 1] for row in rows]
         u_lin = [row[:, self.columns["u_lin"]:self.columns["u_lin"] + 1] for row in rows]
@@ -350,7 +345,7 @@ class AugmentedLoop(nn.Module):
         with _flushed_subnormals():  # subnormal floats (far RBF tails) slow every op 2-10x
 
             n_rec = -(-T // record_every)
-            cols = torch.tensor([*range(n_x + 1, self.width), self.columns["u"]], device=device)
+            cols = torch.tensor([*range(x_cols.stop + 1, self.width), self.columns["u"]], device=device)
             rec = torch.empty(n_rec, batch, len(cols), dtype=dtype, device=device)
             w_norm = torch.empty(n_rec, batch, dtype=dtype, device=device)
             finite = torch.ones(batch, dtype=torch.bool, device=device)
@@ -359,14 +354,14 @@ class AugmentedLoop(nn.Module):
 
             for k0 in range(0, T, C):
                 n = min(C, T - k0)
+                H[L - 1:L - 1 + n, :, :self.n_e] = ext[k0:k0 + n]
                 for s0, s1 in _segments(mode, k0, k0 + n):
                     m = mode[s0]
                     if m & 1 and self.realign and s0 > 0 and not mode[s0 - 1] & 1:
                         X[s0 - k0].copy_(X[s0 - k0] @ self.R.T)
                         for z in zf:
                             z.zero_()
-                    params, zf = stepper(s0, s1 - s0, L + s0 - k0, bool(m & 1), M[m], E[s0:s1], E_vd[s0:s1], gain_m1,
-                                         rows, X, Xv, v, y_ad,
+                    params, zf = stepper(s0, s1 - s0, L + s0 - k0, bool(m & 1), M[m], inputs, nxt, X, Xv, v, y_ad,
                                          u_lin, deficit, sample, line.slots, line.rows, line.S, line.d, line.n_slots,
                                          W_rows, params, zf, self.b_nu, self.b_d, self.b_res, weights_every, snaps)
                     seg = range(L + s0 - k0, L + s1 - k0)
@@ -377,7 +372,7 @@ class AugmentedLoop(nn.Module):
                 params[0] = W_rows[0].copy_(params[0])
                 w_row = [0] * (L + C)
                 H[:L] = H[L + n - L:L + n].clone()
-                diverged = _first_diverged(H[L:L + n, :, :n_x], finite, divergence_bound)
+                diverged = _first_diverged(H[L:L + n, :, x_cols], finite, divergence_bound)
                 if diverged is not None:
                     for b, i in diverged.items():
                         k_div[b], t_div[b] = k0 + i, float(t[k0 + i])

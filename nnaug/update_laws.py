@@ -119,7 +119,7 @@ class SigmaModification(UpdateLaw):
         for i, (p, r) in enumerate(zip(params, reg_f)):
             j = min(i, 1)
             target = out if i == 0 else p
-            y = y_ad.view([y_ad.shape[0]] + [1] * (p.dim() - 1))
+            y = y_ad if p.dim() == 2 else y_ad.view([y_ad.shape[0]] + [1] * (p.dim() - 1))
             if self.scalar:
                 new.append(torch.mul(p, self.a[j], out=target).addcmul_(y, r, value=self.neg_c[j]))
             else:
