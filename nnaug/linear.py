@@ -180,6 +180,12 @@ class ColumnFilter(nn.Module):
             return z
         return (self.C @ z.flatten(2)).view([z.shape[0]] + list(z.shape[2:]))
 
+    def outputs(self, zs: list[torch.Tensor]) -> list[torch.Tensor]:
+        """:meth:`output` of each state of ``zs``; ``zs`` itself for a first-order filter."""
+        if self.order == 1:
+            return zs
+        return [self.output(z) for z in zs]
+
     def step(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Next state for the input ``u`` (B, ...); in place for a first-order filter."""
         if self.order == 1:

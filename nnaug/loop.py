@@ -82,13 +82,11 @@ class Stepper(nn.Module):
         elif self.friction:
             x.addmm_(residual_velocity(v, self.v_c, self.v_s), b_res)
 
-    def apply_actuator(self, xv: torch.Tensor, u_lin: torch.Tensor, nu_ad: torch.Tensor, adaptive: bool,
-                       deficit: torch.Tensor, b_d: torch.Tensor) -> None:
-        r"""Saturation :math:`\delta = g(u)` (eq. 33): record ``deficit = g(u) - u`` and add its effect."""
-        if self.saturates:
-            u = torch.sub(u_lin, nu_ad.unsqueeze(1), alpha=self.inv_D_r) if adaptive else u_lin
-            torch.sub(torch.clamp(u, -self.limit, self.limit), u, out=deficit)
-            xv.addmm_(deficit, b_d)
+    def saturate(self, xv: torch.Tensor, u: torch.Tensor, deficit: torch.Tensor, b_d: torch.Tensor) -> None:
+        r"""Saturation :math:`\delta = g(u)` (eq. 33) of the control ``u``: record ``deficit = g(u) - u``
+        and add its effect."""
+        torch.sub(torch.clamp(u, -self.limit, self.limit), u, out=deficit)
+        xv.addmm_(deficit, b_d)
 
     def forward(self, k0: int, n: int, p0: int, adaptive: bool, M: torch.Tensor, inputs: list[torch.Tensor],
                 nxt: list[torch.Tensor], X: list[torch.Tensor], Xv: list[torch.Tensor], v: list[torch.Tensor],
@@ -115,13 +113,15 @@ class Stepper(nn.Module):
             if adaptive:
                 nu_ad, regressors = self.approximator(torch.mm(line_rows[row], S[slot]), params)
                 Xv[p].addr_(nu_ad, b_nu)
-                self.apply_actuator(Xv[p], u_lin[p], nu_ad, True, deficit[p], b_d)
+                if self.saturates:
+                    self.saturate(Xv[p], torch.sub(u_lin[p], nu_ad.unsqueeze(1), alpha=self.inv_D_r), deficit[p], b_d)
                 self.apply_friction(X[p], v[p], b_res)
-                reg_f = [self.spr.output(z) for z in zf]
+                reg_f = self.spr.outputs(zf)
                 params = self.update_law.step(params, y_ad[p], reg_f, W_hist[p])
                 zf = [self.spr.step(z, r) for z, r in zip(zf, regressors)]
             else:
-                self.apply_actuator(Xv[p], u_lin[p], u_lin[p][:, 0], False, deficit[p], b_d)
+                if self.saturates:
+                    self.saturate(Xv[p], u_lin[p], deficit[p], b_d)
                 self.apply_friction(X[p], v[p], b_res)
             if snap_every > 0 and k % snap_every == 0:
                 for j in range(len(params)):

@@ -120,7 +120,9 @@ class SigmaModification(UpdateLaw):
             j = min(i, 1)
             target = out if i == 0 else p
             y = y_ad if p.dim() == 2 else y_ad.view([y_ad.shape[0]] + [1] * (p.dim() - 1))
-            if self.scalar:
+            if self.scalar and p.dim() == 2 and p.shape[0] == 1:  # one op: a p + (-c) y_ad rho_f as (1, 1) @ (1, n)
+                new.append(torch.addmm(p, y, r, beta=self.a[j], alpha=self.neg_c[j], out=target))
+            elif self.scalar:
                 new.append(torch.mul(p, self.a[j], out=target).addcmul_(y, r, value=self.neg_c[j]))
             else:
                 a, nc = _like(self.a_t[j], p), _like(self.neg_c_t[j], p)

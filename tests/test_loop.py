@@ -235,6 +235,8 @@ def scenario(t_final=3.0):
 
 
 SIGNALS = ["y", "y_m", "u", "u_lc", "y_ad", "nu_dc", "nu_ad", "y_nom", "ytilde", "w_norm"]
+#: a single member updates its weights in one op (addmm), a batch in two: they round differently
+BATCH_RTOL, BATCH_ATOL = 1e-10, 1e-12
 
 
 def test_batch_of_identical_members_equals_single_run():
@@ -245,7 +247,7 @@ def test_batch_of_identical_members_equals_single_run():
     for name in SIGNALS:
         assert batch[name].shape == (3, len(t))
         for b in range(3):
-            np.testing.assert_allclose(batch[name][b], single[name], rtol=1e-12, atol=1e-14, err_msg=name)
+            np.testing.assert_allclose(batch[name][b], single[name], rtol=BATCH_RTOL, atol=BATCH_ATOL, err_msg=name)
 
 
 def test_batch_with_per_member_gains_equals_separate_runs():
@@ -260,7 +262,8 @@ def test_batch_with_per_member_gains_equals_separate_runs():
         single, _ = run(make_loop(update_law=SigmaModification(gamma[b], sigma[b])), t, y_c, V_d, **kw)
         finals.append(single["w_norm"][-1])
         for name in SIGNALS:
-            np.testing.assert_allclose(batch[name][b], single[name], rtol=1e-12, atol=1e-14, err_msg=f"{name}[{b}]")
+            np.testing.assert_allclose(batch[name][b], single[name], rtol=BATCH_RTOL, atol=BATCH_ATOL,
+                                       err_msg=f"{name}[{b}]")
     assert len(set(np.round(finals, 6))) == 3  # the members really differ
 
 
