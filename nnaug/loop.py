@@ -61,9 +61,25 @@ class Stepper(nn.Module):
 
     Written to be compiled by TorchScript (the Python overhead of ~20 small operations a sample
     is most of the cost at small batch); it runs as plain Python when a part is not scriptable.
-    The history rows, delay-line slots and weight slots are handed over as lists of views, so a
-    step allocates nothing but its temporaries.
+    The history rows, delay-line slots and weight slots are lists of views, so a step allocates
+    nothing but its temporaries; :meth:`bind` hands them over once a run, before the stepper is
+    compiled, as converting them costs milliseconds a call.
     """
+
+    inputs: list[torch.Tensor]
+    nxt: list[torch.Tensor]
+    X: list[torch.Tensor]
+    Xv: list[torch.Tensor]
+    v: list[torch.Tensor]
+    y_ad: list[torch.Tensor]
+    u_lin: list[torch.Tensor]
+    deficit: list[torch.Tensor]
+    sample: list[torch.Tensor]
+    slots: list[list[torch.Tensor]]
+    line_rows: list[torch.Tensor]
+    S: list[torch.Tensor]
+    W_hist: list[torch.Tensor]
+    snaps: list[list[torch.Tensor]]
 
     def __init__(self, approximator: Approximator, update_law: nn.Module, spr: ColumnFilter, friction: bool,
                  v_c: np.ndarray, v_s: np.ndarray, limit: float | None, D_r: float):
@@ -74,6 +90,24 @@ class Stepper(nn.Module):
         self.register_buffer("v_c_t", torch.as_tensor(v_c, dtype=torch.float64).reshape(-1, 1))
         self.register_buffer("v_s_t", torch.as_tensor(v_s, dtype=torch.float64).reshape(-1, 1))
         self.saturates, self.limit, self.inv_D_r = limit is not None, float(limit or 0.0), 1.0 / D_r
+        self.d, self.n_slots, self.snap_every = 1, 1, 0
+        self.release()
+
+    def bind(self, rows: dict[str, list[torch.Tensor]], line, W_hist: list[torch.Tensor],
+             snaps: list[list[torch.Tensor]], snap_every: int) -> None:
+        """Hand over the views of a run: ``rows`` (history-row views by name), the delay ``line``, the
+        weight rows ``W_hist`` and, every ``snap_every`` samples, the parameter snapshot slots ``snaps``."""
+        for name, views in rows.items():
+            setattr(self, name, views)
+        self.slots, self.line_rows, self.S, self.d, self.n_slots = line.slots, line.rows, line.S, line.d, line.n_slots
+        self.W_hist, self.snaps, self.snap_every = W_hist, snaps, snap_every
+
+    def release(self) -> None:
+        """Drop the views of the last run (and the buffers they keep alive)."""
+        for name in ("inputs", "nxt", "X", "Xv", "v", "y_ad", "u_lin", "deficit", "sample", "line_rows", "S",
+                     "W_hist"):
+            setattr(self, name, [])
+        self.slots, self.snaps = [], []
 
     def apply_friction(self, x: torch.Tensor, v: torch.Tensor, b_res: torch.Tensor) -> None:
         """Add the friction of the step to the (stuck) next state ``x``, given the free velocity ``v``."""
@@ -88,14 +122,9 @@ class Stepper(nn.Module):
         torch.sub(torch.clamp(u, -self.limit, self.limit), u, out=deficit)
         xv.addmm_(deficit, b_d)
 
-    def forward(self, k0: int, n: int, p0: int, adaptive: bool, M: torch.Tensor, inputs: list[torch.Tensor],
-                nxt: list[torch.Tensor], X: list[torch.Tensor], Xv: list[torch.Tensor], v: list[torch.Tensor],
-                y_ad: list[torch.Tensor], u_lin: list[torch.Tensor], deficit: list[torch.Tensor],
-                sample: list[torch.Tensor], slots: list[list[torch.Tensor]],
-                line_rows: list[torch.Tensor], S: list[torch.Tensor], d: int, n_slots: int,
-                W_hist: list[torch.Tensor], params: list[torch.Tensor], zf: list[torch.Tensor], b_nu: torch.Tensor,
-                b_d: torch.Tensor, b_res: torch.Tensor, snap_every: int,
-                snaps: list[list[torch.Tensor]]) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    def forward(self, k0: int, n: int, p0: int, adaptive: bool, M: torch.Tensor, params: list[torch.Tensor],
+                zf: list[torch.Tensor], b_nu: torch.Tensor, b_d: torch.Tensor,
+                b_res: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         """Samples ``k0 .. k0+n-1`` into history rows ``p0 ..``; returns the new parameters and filter
         states. The output weights after the sample in row ``p`` are written to ``W_hist[p]``, and
         with ``snap_every`` > 0 parameter ``j`` after sample ``k = i snap_every`` to ``snaps[j][i]``.
@@ -105,6 +134,10 @@ class Stepper(nn.Module):
 
         The actuator and friction act after ``nu_ad``, friction on the velocity that includes both.
         """
+        inputs, nxt, X, Xv, v, y_ad = self.inputs, self.nxt, self.X, self.Xv, self.v, self.y_ad
+        u_lin, deficit, sample, slots, line_rows, S = self.u_lin, self.deficit, self.sample, self.slots, \
+            self.line_rows, self.S
+        W_hist, snaps, snap_every, d, n_slots = self.W_hist, self.snaps, self.snap_every, self.d, self.n_slots
         for i in range(n):
             k, p = k0 + i, p0 + i
             torch.mm(inputs[p - 1], M, out=nxt[p])
@@ -220,6 +253,15 @@ class AugmentedLoop(nn.Module):
                                limit, self.D_r)
         self.script = True
 
+    @contextlib.contextmanager
+    def _bound(self, *views):
+        """The stepper with the run's ``views`` bound (:meth:`Stepper.bind`), compiled; released after."""
+        self.stepper.bind(*views)
+        try:
+            yield self._compiled()
+        finally:
+            self.stepper.release()
+
     def _compiled(self):
         """The stepper compiled by TorchScript, or as it is when ``script`` is off or it does not compile."""
         if not self.script:
@@ -321,6 +363,7 @@ class AugmentedLoop(nn.Module):
         u_lin = [row[:, self.columns["u_lin"]:self.columns["u_lin"] + 1] for row in rows]
         deficit = [row[:, -1:] for row in rows]
         sample = [row[:, self.features_block] for row in rows]
+        views = dict(inputs=inputs, nxt=nxt, X=X, Xv=Xv, v=v, y_ad=y_ad, u_lin=u_lin, deficit=deficit, sample=sample)
         line = self.features.delay_line(self.dt, batch, dtype, device)
         # weights after sample in history row p live in W_hist[p]; row 0 carries them between chunks
         W_hist = torch.zeros(L + C, batch, n_w, dtype=dtype, device=device)
@@ -341,8 +384,8 @@ class AugmentedLoop(nn.Module):
             members = getattr(self, part).members
             if members not in (1, batch):
                 raise ValueError(f"{part}: {members} per-member values for a batch of {batch}")
-        stepper = self._compiled()
-        with _flushed_subnormals():  # subnormal floats (far RBF tails) slow every op 2-10x
+        # subnormal floats (far RBF tails) slow every op 2-10x
+        with _flushed_subnormals(), self._bound(views, line, W_rows, snaps, weights_every) as stepper:
 
             n_rec = -(-T // record_every)
             cols = torch.tensor([*range(x_cols.stop + 1, self.width), self.columns["u"]], device=device)
@@ -361,9 +404,8 @@ class AugmentedLoop(nn.Module):
                         X[s0 - k0].copy_(X[s0 - k0] @ self.R.T)
                         for z in zf:
                             z.zero_()
-                    params, zf = stepper(s0, s1 - s0, L + s0 - k0, bool(m & 1), M[m], inputs, nxt, X, Xv, v, y_ad,
-                                         u_lin, deficit, sample, line.slots, line.rows, line.S, line.d, line.n_slots,
-                                         W_rows, params, zf, self.b_nu, self.b_d, self.b_res, weights_every, snaps)
+                    params, zf = stepper(s0, s1 - s0, L + s0 - k0, bool(m & 1), M[m], params, zf, self.b_nu, self.b_d,
+                                         self.b_res)
                     seg = range(L + s0 - k0, L + s1 - k0)
                     w_row[seg.start:seg.stop] = seg if m & 1 else [w_row[seg.start - 1]] * len(seg)
                 r0, r1 = k0 // record_every, (k0 + n - 1) // record_every + 1
