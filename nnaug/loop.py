@@ -352,18 +352,12 @@ class AugmentedLoop(nn.Module):
         M = {2 * lc + ad: getattr(self, f"M{lc}{ad}") for lc in (0, 1) for ad in (0, 1)}
 
         H = torch.zeros(L + C, batch, self.width, dtype=dtype, device=device)
-        rows = H.unbind(0)
-        x_cols, i_v, i_yad = self.x_cols, self.x_cols.stop, self.columns["y_ad"]
-        inputs = [row[:, :x_cols.stop] for row in rows]
-        nxt = [row[:, x_cols.start:] for row in rows]
-        X = [row[:, x_cols] for row in rows]
-        Xv = [row[:, x_cols.start:x_cols.stop + 1] for row in rows]
-        v = [row[:, i_v:i_v + 1] for row in rows]
-        y_ad = [row[:, i_yad:i_yad + 1] for row in rows]
-        u_lin = [row[:, self.columns["u_lin"]:self.columns["u_lin"] + 1] for row in rows]
-        deficit = [row[:, -1:] for row in rows]
-        sample = [row[:, self.features_block] for row in rows]
-        views = dict(inputs=inputs, nxt=nxt, X=X, Xv=Xv, v=v, y_ad=y_ad, u_lin=u_lin, deficit=deficit, sample=sample)
+        x_cols, i_v, i_yad, i_u = self.x_cols, self.x_cols.stop, self.columns["y_ad"], self.columns["u_lin"]
+        spans = {"inputs": slice(0, x_cols.stop), "nxt": slice(x_cols.start, None), "X": x_cols,
+                 "Xv": slice(x_cols.start, i_v + 1), "v": slice(i_v, i_v + 1), "y_ad": slice(i_yad, i_yad + 1),
+                 "u_lin": slice(i_u, i_u + 1), "deficit": slice(self.width - 1, None), "sample": self.features_block}
+        views = {name: list(H[:, :, span].unbind(0)) for name, span in spans.items()}  # one view a row
+        X = views["X"]
         line = self.features.delay_line(self.dt, batch, dtype, device)
         # weights after sample in history row p live in W_hist[p]; row 0 carries them between chunks
         W_hist = torch.zeros(L + C, batch, n_w, dtype=dtype, device=device)
