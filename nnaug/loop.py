@@ -9,6 +9,7 @@ linear, plus the approximator, the friction law, the actuator, the SPR filter an
 """
 
 
+import bisect
 import contextlib
 import logging
 import math
@@ -348,7 +349,9 @@ class AugmentedLoop(nn.Module):
         ext = torch.stack([y_c, V_d, torch.ones_like(t)], 1).to(dtype=dtype, device=device).unsqueeze(1)
         if V_d_gain is not None:  # (T, B, n_e): each member's own disturbance
             ext = ext * torch.stack([torch.ones_like(V_d_gain), V_d_gain, torch.ones_like(V_d_gain)], 1).to(ext)
-        mode = (linear_on.long() * 2 + adaptive_on.long()).tolist()
+        mode = (linear_on.long() * 2 + adaptive_on.long()).cpu()
+        changes = [0, *(torch.nonzero(mode[1:] != mode[:-1]).flatten() + 1).tolist()]  # where the mode changes
+        mode = mode.tolist()
         M = {2 * lc + ad: getattr(self, f"M{lc}{ad}") for lc in (0, 1) for ad in (0, 1)}
 
         H = torch.zeros(L + C, batch, self.width, dtype=dtype, device=device)
@@ -364,7 +367,6 @@ class AugmentedLoop(nn.Module):
         W_rows = W_hist.unbind(0)
         params = self.approximator.init_params(batch, dtype, device)
         params[0] = W_rows[0].copy_(params[0])
-        w_row = [0] * (L + C)
         names = self.approximator.param_names
         if len(names) != len(params):
             raise ValueError(f"{type(self.approximator).__name__}.param_names={names}: "
@@ -392,7 +394,7 @@ class AugmentedLoop(nn.Module):
             for k0 in range(0, T, C):
                 n = min(C, T - k0)
                 H[L - 1:L - 1 + n, :, :self.n_e] = ext[k0:k0 + n]
-                for s0, s1 in _segments(mode, k0, k0 + n):
+                for s0, s1 in _segments(changes, k0, k0 + n):
                     m = mode[s0]
                     if m & 1 and self.realign and s0 > 0 and not mode[s0 - 1] & 1:
                         X[s0 - k0].copy_(X[s0 - k0] @ self.R.T)
@@ -400,13 +402,12 @@ class AugmentedLoop(nn.Module):
                             z.zero_()
                     params, zf = stepper(s0, s1 - s0, L + s0 - k0, bool(m & 1), M[m], params, zf, self.b_nu, self.b_d,
                                          self.b_res)
-                    seg = range(L + s0 - k0, L + s1 - k0)
-                    w_row[seg.start:seg.stop] = seg if m & 1 else [w_row[seg.start - 1]] * len(seg)
+                    if not m & 1:  # frozen weights, not written by the stepper: into the rows recorded
+                        W_hist[L + s0 - k0 + -s0 % record_every:L + s1 - k0:record_every] = params[0]
                 r0, r1 = k0 // record_every, (k0 + n - 1) // record_every + 1
                 rec[r0:r1] = H[L:L + n:record_every].index_select(2, cols)
-                w_norm[r0:r1] = torch.linalg.vector_norm(W_hist[w_row[L:L + n:record_every]], dim=2)
+                w_norm[r0:r1] = torch.linalg.vector_norm(W_hist[L:L + n:record_every], dim=2)
                 params[0] = W_rows[0].copy_(params[0])
-                w_row = [0] * (L + C)
                 H[:L] = H[L + n - L:L + n].clone()
                 diverged = _first_diverged(H[L:L + n, :, x_cols], finite, divergence_bound)
                 if diverged is not None:
@@ -474,10 +475,8 @@ def _flushed_subnormals():
             torch.set_flush_denormal(False)
 
 
-def _segments(mode: list[int], k0: int, k1: int):
-    """Maximal runs ``[s0, s1)`` of constant ``mode`` within ``[k0, k1)``."""
-    s0 = k0
-    for k in range(k0 + 1, k1 + 1):
-        if k == k1 or mode[k] != mode[s0]:
-            yield s0, k
-            s0 = k
+def _segments(changes: list[int], k0: int, k1: int):
+    """Maximal runs ``[s0, s1)`` of constant mode within ``[k0, k1)``, given the sorted samples
+    ``changes`` at which the mode changes."""
+    bounds = [k0, *changes[bisect.bisect_right(changes, k0):bisect.bisect_left(changes, k1)], k1]
+    yield from zip(bounds[:-1], bounds[1:])

@@ -182,6 +182,11 @@ def test_schedule_semantics():
     y_c = torch.as_tensor(np.where(tn >= 0.8, 0.2, 0.0))
     sig, _ = run(loop, t, y_c, 0.5 * torch.sin(15.7 * t), linear=lambda t: torch.as_tensor(lin),
                  adaptive=lambda t: torch.as_tensor(on))
+    # every 7th sample (segments and chunks of 994 samples start off the grid of 7): the same samples
+    sub, _ = run(loop, t, y_c, 0.5 * torch.sin(15.7 * t), linear=lambda t: torch.as_tensor(lin),
+                 adaptive=lambda t: torch.as_tensor(on), record_every=7)
+    for name in ("w_norm", "u", "nu_ad"):
+        np.testing.assert_array_equal(sub[name], sig[name][::7], err_msg=name)
     np.testing.assert_array_equal(sig["u_lc"][~lin], 0.0)
     np.testing.assert_array_equal(sig["u"][~lin], 0.0)
     np.testing.assert_array_equal(sig["u"][~on], sig["u_lc"][~on])
