@@ -3,14 +3,22 @@
     python benchmarks/bench_loop.py --batch 1024 --steps 45000 --dtype float32 [--device cuda]
     python benchmarks/bench_loop.py --table            # B = 1, 16, 256, 1024, 4096 x float32, float64
 
+    python benchmarks/bench_loop.py --batch 1024 --steps 2000 --t0 14 --profile 12   # where the time goes
+
 Each measurement prints one JSON line: batch, steps, dtype, device, wall_s, config_steps_per_s
 (members x samples per second of loop time) and peak_rss_mb. ``--table`` runs every point in a
 fresh process so that peak memory is that point's own. Members differ in their adaptation gain
 (``--vary gamma``), their RBF centres (``--vary seed``), or not at all.
+
+``--profile N`` runs the same window again under torch.profiler and prints the N operators with
+the most self time, per sample (``forward`` is TorchScript's interpreter itself; the profiler
+adds its own overhead to every operator), and a total with the matrix products' floating-point
+operations per member-step, counted from their input shapes, and the rate they ran at.
 """
 
 import argparse
 import json
+import math
 import resource
 import subprocess
 import sys
@@ -23,8 +31,11 @@ from nnaug.app import DTYPES, build_loop, config_dir
 from nnaug.batch import apply
 
 
+MATMULS = ("aten::mm", "aten::addmm", "aten::addmm_", "aten::bmm", "aten::baddbmm", "aten::baddbmm_")
+
+
 def measure(batch: int, steps: int, dtype: str, device: str, vary: str, record_every: int, script: bool,
-            t0: float = 0.0) -> dict:
+            t0: float = 0.0, profile: int = 0) -> list[dict]:
     overrides = ["experiment=fig7", f"sim.dtype={dtype}", f"sim.device={device}"]
     with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
         cfg = compose("config", overrides=overrides)
@@ -38,13 +49,17 @@ def measure(batch: int, steps: int, dtype: str, device: str, vary: str, record_e
     k0 = round(t0 / cfg.sim.dt)
     t = scenario.grid(cfg.sim.dt, cfg.sim.t_final)[k0:k0 + steps]
     s = scenario.signals(t)
-    if device == "cuda":
-        torch.cuda.synchronize()
-    start = time.perf_counter()
-    traj = loop.run(t, s["y_c"], s["V_d"], s["linear_on"], s["adaptive_on"], batch=batch, record_every=record_every)
-    if device == "cuda":
-        torch.cuda.synchronize()
-    wall = time.perf_counter() - start
+    def run():
+        if device == "cuda":
+            torch.cuda.synchronize()
+        start = time.perf_counter()
+        traj = loop.run(t, s["y_c"], s["V_d"], s["linear_on"], s["adaptive_on"], batch=batch,
+                        record_every=record_every)
+        if device == "cuda":
+            torch.cuda.synchronize()
+        return traj, time.perf_counter() - start
+
+    traj, wall = run()
     out = {"bench": "loop", "batch": batch, "steps": len(t), "dtype": dtype, "device": device, "vary": vary,
            "record_every": record_every, "script": script, "t0": t0, "wall_s": round(wall, 4),
            "config_steps_per_s": round(batch * len(t) / wall), "us_per_step": round(1e6 * wall / len(t), 2),
@@ -52,7 +67,37 @@ def measure(batch: int, steps: int, dtype: str, device: str, vary: str, record_e
            "status_ok": traj.status.count("ok"), "threads": torch.get_num_threads()}
     if device == "cuda":
         out["peak_cuda_mb"] = round(torch.cuda.max_memory_allocated() / 2**20, 1)
-    return out
+    if not profile:
+        return [out]
+    with torch.profiler.profile(record_shapes=True) as prof:
+        run()
+    return [out, *profile_lines(prof, batch, len(t), profile)]
+
+
+def matmul_flops(shapes: list[list[int]]) -> int:
+    """Floating-point operations of one matrix product, from its first pair of factor shapes."""
+    for a, b in zip(shapes, shapes[1:]):
+        if len(a) == len(b) >= 2 and a[-1] == b[-2]:
+            return 2 * math.prod(a) * b[-1]
+    return 0
+
+
+def profile_lines(prof, batch: int, steps: int, top: int) -> list[dict]:
+    """The ``top`` operators by self CPU time, per sample, and a total line with the matrix products'
+    FLOPs per member-step and their rate."""
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events)
+    lines = [{"bench": "profile", "op": e.key, "self_us_per_step": round(e.self_cpu_time_total / steps, 3),
+              "calls_per_step": round(e.count / steps, 3), "share": round(e.self_cpu_time_total / total, 4)}
+             for e in sorted(events, key=lambda e: -e.self_cpu_time_total)[:top]]
+    products = [e for e in prof.key_averages(group_by_input_shape=True) if e.key in MATMULS]
+    flops = sum(e.count * matmul_flops(e.input_shapes) for e in products)
+    mm_us = sum(e.self_cpu_time_total for e in products)
+    lines.append({"bench": "profile_total", "batch": batch, "steps": steps, "self_us_per_step": round(total / steps, 2),
+                  "matmul_flops_per_member_step": round(flops / (batch * steps)),
+                  "matmul_gflop_per_s": round(flops / max(mm_us, 1e-9) / 1e3, 2),
+                  "matmul_share": round(mm_us / total, 4)})
+    return lines
 
 
 def main() -> None:
@@ -67,10 +112,12 @@ def main() -> None:
     parser.add_argument("--t0", type=float, default=0.0, help="start at this time of fig7 (14: adaptive on)")
     parser.add_argument("--table", action="store_true", help="the README's scaling table, one process a point")
     parser.add_argument("--batches", default="1,16,256,1024,4096")
+    parser.add_argument("--profile", type=int, default=0, metavar="N", help="profile: print the N costliest ops")
     args = parser.parse_args()
     if not args.table:
-        print(json.dumps(measure(args.batch, args.steps, args.dtype, args.device, args.vary, args.record_every,
-                                 bool(args.script), args.t0)), flush=True)
+        for line in measure(args.batch, args.steps, args.dtype, args.device, args.vary, args.record_every,
+                            bool(args.script), args.t0, args.profile):
+            print(json.dumps(line), flush=True)
         return
     for dtype in ("float32", "float64"):
         for batch in (int(b) for b in args.batches.split(",")):
