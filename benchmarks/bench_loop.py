@@ -17,6 +17,7 @@ operations per member-step, counted from their input shapes, and the rate they r
 """
 
 import argparse
+import itertools
 import json
 import math
 import resource
@@ -29,7 +30,6 @@ from hydra import compose, initialize_config_dir
 
 from nnaug.app import DTYPES, build_loop, config_dir
 from nnaug.batch import apply
-
 
 MATMULS = ("aten::mm", "aten::addmm", "aten::addmm_", "aten::bmm", "aten::baddbmm", "aten::baddbmm_")
 
@@ -76,7 +76,7 @@ def measure(batch: int, steps: int, dtype: str, device: str, vary: str, record_e
 
 def matmul_flops(shapes: list[list[int]]) -> int:
     """Floating-point operations of one matrix product, from its first pair of factor shapes."""
-    for a, b in zip(shapes, shapes[1:]):
+    for a, b in itertools.pairwise(shapes):
         if len(a) == len(b) >= 2 and a[-1] == b[-2]:
             return 2 * math.prod(a) * b[-1]
     return 0

@@ -11,6 +11,7 @@ linear, plus the approximator, the friction law, the actuator, the SPR filter an
 
 import bisect
 import contextlib
+import itertools
 import logging
 import math
 import warnings
@@ -479,4 +480,4 @@ def _segments(changes: list[int], k0: int, k1: int):
     """Maximal runs ``[s0, s1)`` of constant mode within ``[k0, k1)``, given the sorted samples
     ``changes`` at which the mode changes."""
     bounds = [k0, *changes[bisect.bisect_right(changes, k0):bisect.bisect_left(changes, k1)], k1]
-    yield from zip(bounds[:-1], bounds[1:])
+    yield from itertools.pairwise(bounds)
