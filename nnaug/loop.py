@@ -47,7 +47,8 @@ def _static(D, inputs, outputs, name, dt) -> ct.StateSpace:
 
 @dataclass
 class Trajectory:
-    """Recorded signals, each (B, T) (SI units); ``status`` per member."""
+    """Recorded signals, each (B, T) (SI units); ``status`` per member. A diverged member's samples
+    from ``t_diverged`` on are NaN."""
 
     signals: dict[str, np.ndarray]
     status: list[str]
