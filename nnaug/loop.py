@@ -258,11 +258,16 @@ class AugmentedLoop(nn.Module):
 
     @contextlib.contextmanager
     def _bound(self, *views):
-        """The stepper with the run's ``views`` bound (:meth:`Stepper.bind`), compiled; released after."""
+        """The stepper with the run's ``views`` bound (:meth:`Stepper.bind`), compiled; released after.
+
+        TorchScript's fuser is off meanwhile: it finds nothing to fuse here, and trying cost ~0.1 s
+        on the first run of a process."""
         self.stepper.bind(*views)
+        strategy = _set_fusion_strategy([("STATIC", 0), ("DYNAMIC", 0)])
         try:
             yield self._compiled()
         finally:
+            _set_fusion_strategy(strategy)
             self.stepper.release()
 
     def _compiled(self):
@@ -464,6 +469,13 @@ def _first_diverged(x: torch.Tensor, live: torch.Tensor, bound: float) -> dict[i
         return None
     bad = (~torch.isfinite(x) | (x.abs() > bound)).any(2) & live
     return {b: int(bad[:, b].nonzero()[0]) for b in bad.any(0).nonzero().flatten().tolist()}
+
+
+def _set_fusion_strategy(strategy: list[tuple[str, int]]) -> list[tuple[str, int]]:
+    """TorchScript's fusion strategy (deprecated upstream with TorchScript); returns the previous one."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return torch.jit.set_fusion_strategy(strategy)
 
 
 @contextlib.contextmanager

@@ -334,3 +334,28 @@ def test_divergence_is_reported():
     _, traj = run(make_loop(), t, y_c, adaptive=True)
     assert traj.status == ["diverged"]
     assert traj.t_diverged[0] == pytest.approx(1.2, abs=2 * DT)
+
+
+@pytest.mark.filterwarnings("ignore:`torch.jit.set_fusion_strategy` is deprecated:DeprecationWarning")
+@pytest.mark.parametrize("raises", [False, True])
+def test_run_restores_the_process_settings(raises):
+    """The loop flushes subnormal floats and turns TorchScript's fuser off while it runs; both are
+    as they were afterwards, also when the run raises (here: from its progress callback)."""
+    t = grid(0.05)
+    lin, ad = torch.ones_like(t, dtype=torch.bool), torch.ones_like(t, dtype=torch.bool)
+
+    def progress(done, total):
+        if raises:
+            raise RuntimeError("stop here")
+
+    marker = [("STATIC", 3), ("DYNAMIC", 7)]
+    before = torch.jit.set_fusion_strategy(marker)
+    try:
+        try:
+            make_loop().run(t, torch.zeros_like(t), torch.zeros_like(t), lin, ad, progress=progress)
+        except RuntimeError:
+            assert raises
+        assert torch.jit.set_fusion_strategy(before) == marker
+    finally:
+        torch.jit.set_fusion_strategy(before)
+    assert (torch.tensor([1e-310], dtype=torch.float64) * 1.0).item() == 1e-310  # subnormals kept again
