@@ -25,7 +25,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from nnaug import batch
+from nnaug import batch, callbacks
 from nnaug import metrics as M
 from nnaug.checks import DesignError, design_checks, enforce, report, table
 from nnaug.claims import summary_line
@@ -288,24 +288,28 @@ def _check_job(cfg: DictConfig) -> None:
     _statuses.append("ok")
 
 
-def _command(job) -> None:
-    """Run ``job`` under Hydra (argv: overrides), then exit with the worst status of its jobs."""
+def _command(job, summarised: bool) -> None:
+    """Run ``job`` under Hydra (argv: overrides), then exit with the worst status of its jobs: those
+    run in this process and, if the jobs write metrics.json (``summarised``), those in the sweep's
+    summary (a launcher runs them elsewhere; a run without metrics.json counts as failed, 1)."""
     _statuses.clear()
+    callbacks.last_statuses.clear()
     try:
         hydra.main(version_base="1.3", config_path=config_dir(), config_name="config")(job)()
     except KeyboardInterrupt:
         sys.exit(EXIT_STATUS["interrupted"])
-    sys.exit(max((EXIT_STATUS[s] for s in _statuses), default=0))
+    statuses = [*_statuses, *(callbacks.last_statuses if summarised else [])]
+    sys.exit(max((EXIT_STATUS.get(s, 1) for s in statuses), default=0))
 
 
 def main() -> None:
     """``nnaug [overrides]``: run the configured experiment (or a sweep with ``-m``)."""
-    _command(_run_job)
+    _command(_run_job, summarised=True)
 
 
 def check() -> None:
     """``nnaug-check [overrides]``: validate the configuration and run the design checks only."""
-    _command(_check_job)
+    _command(_check_job, summarised=False)
 
 
 if __name__ == "__main__":

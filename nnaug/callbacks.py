@@ -25,6 +25,9 @@ log = logging.getLogger(__name__)
 MISSING = "missing"
 #: file name of the summary in the sweep's root folder
 SUMMARY = "summary.csv"
+#: statuses of the runs in the summary this process wrote last: a launcher runs the jobs in other
+#: processes, so this is how the command learns how they ended
+last_statuses: list[str] = []
 
 
 def flatten(data: dict, prefix: str = "") -> dict:
@@ -107,6 +110,7 @@ class SweepSummary(Callback):
     def write(self) -> None:
         """Write the summary of the sweep started last."""
         rows = write_summary(self.sweep_dir)
+        last_statuses[:] = [row["status"] for row in rows]
         if rows:
             log.info("%s: %s", self.sweep_dir / SUMMARY, describe(rows))
 

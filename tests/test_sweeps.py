@@ -231,3 +231,17 @@ def test_multirun_under_launcher(tmp_path, launcher, plugin):
     proc = multirun(sweep_dir, *SHORT_FIG7, "update_law.gamma=50,100", f"hydra/launcher={launcher}")
     rows = check_sweep(sweep_dir, proc, {"update_law.gamma": ["50", "100"]})
     assert rows[0]["w_norm_final"] != rows[1]["w_norm_final"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("launcher, plugin", [("joblib", "hydra_plugins.hydra_joblib_launcher"),
+                                              ("submitit_local", "hydra_plugins.hydra_submitit_launcher")])
+def test_refused_job_under_launcher_sets_the_exit_status(tmp_path, launcher, plugin):
+    """A job refused in a worker process: the sweep finishes, and the command exits with 2 as a
+    refused single run does (the status comes back through the summary)."""
+    pytest.importorskip(plugin)
+    sweep_dir = tmp_path / "sweep"
+    proc = multirun(sweep_dir, *SHORT_FIG7, "update_law.gamma=50,-1", f"hydra/launcher={launcher}")
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    _, rows = read_summary(sweep_dir / "summary.csv")
+    assert [(r["update_law.gamma"], r["status"]) for r in rows] == [("50", "ok"), ("-1", "invalid")]
