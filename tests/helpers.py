@@ -7,6 +7,10 @@ continuous blocks, scipy, closed forms); the helpers only remove boilerplate.
 from __future__ import annotations
 
 import contextlib
+import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import control as ct
 import numpy as np
@@ -242,3 +246,26 @@ def rebuild_adaptive_path(sig, eta, on, forward, law, params0, spr_T=(1.0, 1.0),
         for theta, p in zip(thetas, params):
             theta[k] = p
     return nu, w_norm, thetas
+
+
+#: console scripts and the function each runs (pyproject.toml)
+SCRIPTS = {"nnaug": "nnaug.app:main", "nnaug-check": "nnaug.app:check", "nnaug-reproduce": "nnaug.reproduce:main"}
+
+
+def console_script(name: str = "nnaug") -> list[str]:
+    """The console script ``name`` of this environment, or its entry point run by this Python."""
+    exe = Path(sys.executable).with_name(name)
+    found = str(exe) if exe.exists() else shutil.which(name)
+    if found:
+        return [found]
+    module, function = SCRIPTS[name].split(":")
+    return [sys.executable, "-c", f"from {module} import {function}; {function}()"]
+
+
+def finish(procs: dict[str, tuple[Path, subprocess.Popen]], timeout: float = 300) -> dict[str, tuple]:
+    """Wait for subprocesses started together: name -> (run dir, exit status, stdout, stderr)."""
+    out = {}
+    for name, (run_dir, p) in procs.items():
+        stdout, stderr = p.communicate(timeout=timeout)
+        out[name] = (run_dir, p.returncode, stdout, stderr)
+    return out

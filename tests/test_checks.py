@@ -249,19 +249,15 @@ def test_prepare_refuses_a_failed_hard_check_unless_not_strict(compose_cfg, tmp_
 @pytest.fixture(scope="module")
 def check_cli(tmp_path_factory):
     """`nnaug-check` as a subprocess, the runs started together: name -> (run dir, exit status, stdout, stderr)."""
-    from test_failures import command
+    from helpers import console_script, finish
 
     root = tmp_path_factory.mktemp("check")
     runs = {"fig6": ["experiment=fig6"], "fig7": ["experiment=fig7"], "broken": ["spr.T=[1,-1]"],
             "not_strict": ["spr.T=[1,-1]", "checks.strict=false"]}
-    procs = {name: subprocess.Popen([*command("nnaug-check"), *ov, f"hydra.run.dir={root / name}"], cwd=root,
-                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    procs = {name: (root / name, subprocess.Popen([*console_script("nnaug-check"), *ov, f"hydra.run.dir={root / name}"],
+                                                  cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
              for name, ov in runs.items()}
-    out = {}
-    for name, p in procs.items():
-        stdout, stderr = p.communicate(timeout=300)
-        out[name] = (root / name, p.returncode, stdout, stderr)
-    return out
+    return finish(procs)
 
 
 @pytest.mark.parametrize("exp", ["fig6", "fig7"])

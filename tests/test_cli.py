@@ -3,14 +3,12 @@ writes into its directory."""
 
 import json
 import os
-import shutil
 import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from helpers import console_script, finish
 from nnaug import metrics as M
 
 T_FINAL, DT = 2.0, 1e-3
@@ -25,14 +23,6 @@ TAGS = {"signals/y", "signals/y_m", "signals/y_c", "signals/y_nom", "errors/ytil
         "control/delta", "control/u_h", "control/nu_ad", "control/nu_dc", "weights/w_norm"}
 
 
-def nnaug_command():
-    exe = Path(sys.executable).with_name("nnaug")
-    if exe.exists():
-        return [str(exe)]
-    found = shutil.which("nnaug")
-    return [found] if found else [sys.executable, "-m", "nnaug.app"]
-
-
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """The three runs, started together (they are independent processes); name -> (dir, result)."""
@@ -41,14 +31,10 @@ def runs(tmp_path_factory):
     procs = {}
     for name, overrides in RUNS.items():
         run_dir = root / name
-        cmd = [*nnaug_command(), *overrides, f"sim.t_final={T_FINAL}", f"hydra.run.dir={run_dir}"]
+        cmd = [*console_script(), *overrides, f"sim.t_final={T_FINAL}", f"hydra.run.dir={run_dir}"]
         procs[name] = (run_dir, subprocess.Popen(cmd, cwd=root, env=env, stdout=subprocess.PIPE,
                                                  stderr=subprocess.PIPE, text=True))
-    out = {}
-    for name, (run_dir, p) in procs.items():
-        stdout, stderr = p.communicate(timeout=300)
-        out[name] = (run_dir, p.returncode, stdout, stderr)
-    return out
+    return finish(procs)
 
 
 def completed(runs, name):

@@ -5,10 +5,8 @@ import csv
 import json
 import math
 import os
-import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -16,7 +14,7 @@ import control as ct
 import numpy as np
 import pytest
 import torch
-from helpers import grid, make_loop, run, square_wave
+from helpers import console_script, finish, grid, make_loop, run, square_wave
 
 import nnaug.output
 from nnaug import app
@@ -26,17 +24,6 @@ from nnaug.update_laws import SigmaModification
 
 #: the absurd gain of the issue, sampled as a real-time (forward Euler) implementation does
 ABSURD = ["update_law.gamma=1e12", "update_law.integrator=euler"]
-
-
-#: console scripts and their entry points in nnaug.app
-ENTRY = {"nnaug": "main", "nnaug-check": "check"}
-
-
-def command(name: str = "nnaug") -> list[str]:
-    """The console script ``name`` of this environment, or its entry point run by this Python."""
-    exe = Path(sys.executable).with_name(name)
-    found = str(exe) if exe.exists() else shutil.which(name)
-    return [found] if found else [sys.executable, "-c", f"from nnaug.app import {ENTRY[name]}; {ENTRY[name]}()"]
 
 
 def load_run(run_dir: Path) -> tuple[dict, dict]:
@@ -154,7 +141,7 @@ def test_exact_sampling_is_stable_for_the_absurd_gain(compose_cfg, tmp_path):
 
 
 def start(run_dir: Path, *overrides: str) -> subprocess.Popen:
-    return subprocess.Popen([*command(), *overrides, f"hydra.run.dir={run_dir}"], cwd=run_dir.parent,
+    return subprocess.Popen([*console_script(), *overrides, f"hydra.run.dir={run_dir}"], cwd=run_dir.parent,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -172,14 +159,10 @@ def cli(tmp_path_factory):
     procs = {name: (root / name, start(root / name, *ov)) for name, ov in runs.items()}
     sweep = root / "sweep"
     procs["sweep"] = (sweep, subprocess.Popen(
-        [*command(), "-m", "experiment=fig6", "sim.t_final=0.5", "baseline=false", "update_law.integrator=euler",
+        [*console_script(), "-m", "experiment=fig6", "sim.t_final=0.5", "baseline=false", "update_law.integrator=euler",
          "update_law.gamma=1e12,100,-1", f"hydra.sweep.dir={sweep}"], cwd=root, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True))
-    out = {}
-    for name, (run_dir, p) in procs.items():
-        stdout, stderr = p.communicate(timeout=300)
-        out[name] = (run_dir, p.returncode, stdout, stderr)
-    return out
+    return finish(procs)
 
 
 def test_absurd_gain_runs_diverges_and_is_reported(cli):

@@ -9,7 +9,6 @@ import math
 import os
 import re
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -17,6 +16,7 @@ import matplotlib.image
 import numpy as np
 import pytest
 
+from helpers import console_script
 from nnaug import claims as C
 from nnaug import reproduce
 from nnaug.claims import CLAIMS, EXPERIMENTS, Claim, Experiment
@@ -26,14 +26,9 @@ PNG = b"\x89PNG\r\n\x1a\n"
 MAX_PNG_BYTES = 150_000
 
 
-def command():
-    exe = Path(sys.executable).with_name("nnaug-reproduce")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "nnaug.reproduce"]
-
-
 def reproduce_cli(out: Path, *overrides, timeout=600):
     start = time.perf_counter()
-    proc = subprocess.run([*command(), "--out", str(out), *overrides], capture_output=True, text=True,
+    proc = subprocess.run([*console_script("nnaug-reproduce"), "--out", str(out), *overrides], capture_output=True, text=True,
                           timeout=timeout, env={**os.environ, "HYDRA_FULL_ERROR": "1"}, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc, time.perf_counter() - start

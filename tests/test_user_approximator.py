@@ -13,10 +13,10 @@ import pytest
 import torch
 
 import nnaug.app
-from helpers import eta_from_signals, grid, hydra_compose, make_loop, naive_sigma_mod, rebuild_adaptive_path, run
+from helpers import (console_script, eta_from_signals, finish, grid, hydra_compose, make_loop, naive_sigma_mod,
+                     rebuild_adaptive_path, run)
 from my_approximator import CosineFeatures, QuadraticFeatures
 from nnaug.features import DelayedIO
-from test_cli import nnaug_command
 
 TESTS = Path(__file__).resolve().parent
 T_FINAL = 2.0
@@ -76,7 +76,7 @@ def rbf_run():
 
 @pytest.fixture(scope="module")
 def cli_runs(tmp_path_factory):
-    """The three runs, started together; name -> (run dir, returncode, stdout + stderr)."""
+    """The three runs, started together; name -> (run dir, returncode, stdout + stderr, None)."""
     root = tmp_path_factory.mktemp("user_approximator")
     env = {**os.environ, "HYDRA_FULL_ERROR": "1",
            "PYTHONPATH": os.pathsep.join([str(TESTS), *filter(None, [os.environ.get("PYTHONPATH")])])}
@@ -84,18 +84,14 @@ def cli_runs(tmp_path_factory):
     for name, overrides in RUNS.items():
         run_dir = root / name
         flags = ["--config-dir", str(CONFIG_DIR)] if name == "yaml" else []  # flags go before the overrides
-        cmd = [*nnaug_command(), *flags, *COMMON, *overrides, f"hydra.run.dir={run_dir}"]
+        cmd = [*console_script(), *flags, *COMMON, *overrides, f"hydra.run.dir={run_dir}"]
         procs[name] = (run_dir, subprocess.Popen(cmd, cwd=root, env=env, stdout=subprocess.PIPE,
                                                  stderr=subprocess.STDOUT, text=True))
-    out = {}
-    for name, (run_dir, p) in procs.items():
-        stdout, _ = p.communicate(timeout=300)
-        out[name] = (run_dir, p.returncode, stdout)
-    return out
+    return finish(procs)
 
 
 def trajectory(cli_runs, name):
-    run_dir, rc, output = cli_runs[name]
+    run_dir, rc, output, _ = cli_runs[name]
     assert rc == 0, f"nnaug {RUNS[name]} failed:\n{output[-3000:]}"
     assert "status=ok" in output
     with np.load(run_dir / "trajectory.npz") as z:
@@ -131,9 +127,9 @@ def test_cli_routes_agree(cli_runs):
 
 
 def test_cli_uncompilable_approximator_runs_as_python(cli_runs):
-    _, _, output = cli_runs["quadratic"]
+    _, _, output, _ = cli_runs["quadratic"]
     assert "running the loop uncompiled" in output
-    _, _, output = cli_runs["target"]
+    _, _, output, _ = cli_runs["target"]
     assert "uncompiled" not in output
 
 
