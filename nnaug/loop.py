@@ -387,8 +387,7 @@ class AugmentedLoop(nn.Module):
             members = getattr(self, part).members
             if members not in (1, batch):
                 raise ValueError(f"{part}: {members} per-member values for a batch of {batch}")
-        # subnormal floats (far RBF tails) slow every op 2-10x
-        with _flushed_subnormals(), self._bound(views, line, W_rows, snaps, weights_every) as stepper:
+        with self._bound(views, line, W_rows, snaps, weights_every) as stepper:
 
             n_rec = -(-T // record_every)
             cols = torch.tensor([*range(x_cols.stop + 1, self.width), self.columns["u"]], device=device)
@@ -476,17 +475,6 @@ def _set_fusion_strategy(strategy: list[tuple[str, int]]) -> list[tuple[str, int
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         return torch.jit.set_fusion_strategy(strategy)
-
-
-@contextlib.contextmanager
-def _flushed_subnormals():
-    """Flush subnormal floats to zero while the loop runs, and restore the default however it ends."""
-    flushing = torch.set_flush_denormal(True)
-    try:
-        yield
-    finally:
-        if flushing:
-            torch.set_flush_denormal(False)
 
 
 def _segments(changes: list[int], k0: int, k1: int):

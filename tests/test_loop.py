@@ -339,8 +339,8 @@ def test_divergence_is_reported():
 @pytest.mark.filterwarnings("ignore:`torch.jit.set_fusion_strategy` is deprecated:DeprecationWarning")
 @pytest.mark.parametrize("raises", [False, True])
 def test_run_restores_the_process_settings(raises):
-    """The loop flushes subnormal floats and turns TorchScript's fuser off while it runs; both are
-    as they were afterwards, also when the run raises (here: from its progress callback)."""
+    """The loop turns TorchScript's fuser off while it runs; the fuser setting, and subnormal floats,
+    are as they were afterwards, also when the run raises (here: from its progress callback)."""
     t = grid(0.05)
     lin, ad = torch.ones_like(t, dtype=torch.bool), torch.ones_like(t, dtype=torch.bool)
 
