@@ -16,7 +16,7 @@ import time
 import torch
 from hydra import compose, initialize_config_dir
 
-from nnaug.app import build_loop, config_dir, simulate
+from nnaug.app import build_loop, config_dir, simulate, torch_threads
 
 
 def main() -> None:
@@ -28,14 +28,14 @@ def main() -> None:
 
     with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
         cfg = compose("config", overrides=["experiment=fig7"])
-    torch.set_num_threads(cfg.sim.threads)
+    torch.set_num_threads(torch_threads(cfg, 1))
     loop = build_loop(cfg)
     loop.script = bool(args.script)
     steps = round(cfg.sim.t_final / cfg.sim.dt)
     for adaptive in (True, False):
         walls = [simulate(cfg, loop, adaptive=adaptive)[1] for _ in range(args.repeat)]
         print(json.dumps({"bench": "fig7_loop", "adaptive": adaptive, "script": bool(args.script), "steps": steps,
-                          "loop_s_median": statistics.median(walls), "loop_s_min": min(walls),
+                          "loop_s_median": statistics.median(walls), "loop_s_min": min(walls), "loop_s_first": walls[0],
                           "us_per_step": 1e6 * statistics.median(walls) / steps}))
     if not args.no_command:
         walls = []

@@ -27,25 +27,26 @@ import time
 
 import torch
 from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
 
-from nnaug.app import DTYPES, build_loop, config_dir
+from nnaug.app import DTYPES, build_loop, config_dir, torch_threads
 from nnaug.batch import apply
 
 MATMULS = ("aten::mm", "aten::addmm", "aten::addmm_", "aten::bmm", "aten::baddbmm", "aten::baddbmm_")
 
 
 def measure(batch: int, steps: int, dtype: str, device: str, vary: str, record_every: int, script: bool,
-            t0: float = 0.0, profile: int = 0) -> list[dict]:
+            t0: float = 0.0, profile: int = 0, threads: int = 0, weights_every: int = 0) -> list[dict]:
     overrides = ["experiment=fig7", f"sim.dtype={dtype}", f"sim.device={device}"]
     with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
         cfg = compose("config", overrides=overrides)
     columns = {"update_law.gamma": [50.0 + 100.0 * b / max(batch - 1, 1) for b in range(batch)]} if vary == "gamma" \
         else {"seed": list(range(batch))} if vary == "seed" else {}
     cfg = apply(cfg, columns)
-    torch.set_num_threads(cfg.sim.threads)
+    torch.set_num_threads(threads or torch_threads(cfg, batch) or torch.get_num_threads())
     loop = build_loop(cfg)
     loop.script = script
-    scenario = __import__("hydra.utils", fromlist=["instantiate"]).instantiate(cfg.scenario)
+    scenario = instantiate(cfg.scenario)
     k0 = round(t0 / cfg.sim.dt)
     t = scenario.grid(cfg.sim.dt, cfg.sim.t_final)[k0:k0 + steps]
     s = scenario.signals(t)
@@ -54,14 +55,14 @@ def measure(batch: int, steps: int, dtype: str, device: str, vary: str, record_e
             torch.cuda.synchronize()
         start = time.perf_counter()
         traj = loop.run(t, s["y_c"], s["V_d"], s["linear_on"], s["adaptive_on"], batch=batch,
-                        record_every=record_every)
+                        record_every=record_every, weights_every=weights_every)
         if device == "cuda":
             torch.cuda.synchronize()
         return traj, time.perf_counter() - start
 
     traj, wall = run()
     out = {"bench": "loop", "batch": batch, "steps": len(t), "dtype": dtype, "device": device, "vary": vary,
-           "record_every": record_every, "script": script, "t0": t0, "wall_s": round(wall, 4),
+           "record_every": record_every, "weights_every": weights_every, "script": script, "t0": t0, "wall_s": round(wall, 4),
            "config_steps_per_s": round(batch * len(t) / wall), "us_per_step": round(1e6 * wall / len(t), 2),
            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
            "status_ok": traj.status.count("ok"), "threads": torch.get_num_threads()}
@@ -113,10 +114,12 @@ def main() -> None:
     parser.add_argument("--table", action="store_true", help="the README's scaling table, one process a point")
     parser.add_argument("--batches", default="1,16,256,1024,4096")
     parser.add_argument("--profile", type=int, default=0, metavar="N", help="profile: print the N costliest ops")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: as a run of this batch has them)")
+    parser.add_argument("--weights-every", type=int, default=0, help="snapshot the adapted parameters every N samples")
     args = parser.parse_args()
     if not args.table:
         for line in measure(args.batch, args.steps, args.dtype, args.device, args.vary, args.record_every,
-                            bool(args.script), args.t0, args.profile):
+                            bool(args.script), args.t0, args.profile, args.threads, args.weights_every):
             print(json.dumps(line), flush=True)
         return
     for dtype in ("float32", "float64"):

@@ -22,7 +22,7 @@ sim:
   device: cpu
   batch: 1          # members simulated at once; set by batch.values when it is given
   record_every: 1    # record every n-th sample (memory of large batches)
-  threads: 1         # torch intra-op threads; 1 is fastest for a single run
+  threads: null      # torch intra-op threads; null: 1 below 512 members, every core from there; 0: torch's default
   divergence_bound: 1.0e+6  # a member diverges once |x| of any loop state exceeds this (SI units); null: only NaN/Inf
 
 batch:               # per-member values in one process, e.g. '+batch.values={update_law.gamma: [50, 100]}'

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import os
 import signal
 import sys
 import threading
@@ -43,6 +44,10 @@ log = logging.getLogger(__name__)
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
 #: exit status of the command by the status of its runs (the worst run decides)
 EXIT_STATUS = {"ok": 0, ConfigError.status: 2, DesignError.status: 2, "diverged": 3, "interrupted": 130}
+#: with ``sim.threads`` null, a batch of this many members or more runs on every core, a smaller one
+#: on one thread (``bench_loop.py --threads``: 16 members 24 % slower on two threads, 1024 members
+#: 30 % faster)
+ALL_CORES_FROM = 512
 #: wall time (s) before a run shows its progress bar: short runs stay quiet
 PROGRESS_DELAY = 2.0
 
@@ -54,6 +59,14 @@ def config_dir() -> str:
         if (path / "config.yaml").is_file():
             return str(path)
     raise FileNotFoundError(f"no configs/config.yaml next to {here}")
+
+
+def torch_threads(cfg: DictConfig, n_members: int) -> int:
+    """``sim.threads`` (0: leave torch's setting), or for null one thread below :data:`ALL_CORES_FROM`
+    members and every core from there."""
+    if cfg.sim.threads is not None:
+        return int(cfg.sim.threads)
+    return 1 if n_members < ALL_CORES_FROM else os.cpu_count() or 1
 
 
 def build_loop(cfg: DictConfig) -> AugmentedLoop:
@@ -151,8 +164,8 @@ def run(cfg: DictConfig, run_dir: Path, stop=None) -> dict:
     prepare(cfg, run_dir)
     n_members, columns = batch.members(cfg)
     cfg = batch.apply(cfg, columns, n_members)
-    if cfg.sim.threads:
-        torch.set_num_threads(int(cfg.sim.threads))
+    if threads := torch_threads(cfg, n_members):
+        torch.set_num_threads(threads)
     loop = build_loop(cfg)
     scenario = instantiate(cfg.scenario)
     freqs = list(cfg.metrics.frequencies)

@@ -148,7 +148,7 @@ RULES: dict[str, Rule] = {
     "sim.t_final": POSITIVE,
     "sim.dtype": choice("float64", "float32"),
     "sim.device": Rule("must be cpu, or cuda[:i] where CUDA is available", _device),
-    "sim.threads": integer(0, 1024),
+    "sim.threads": optional(integer(0, 1024)),
     "sim.batch": integer(1, MAX_SAMPLES),
     "sim.record_every": integer(1, MAX_SAMPLES),
     "sim.divergence_bound": optional(Rule("must be a number > 0", lambda x: _real(x) and x > 0)),

@@ -1,13 +1,14 @@
 """Batched runs: per-member values from the config, and a batch equal to its members run one by one."""
 
 import json
+import os
 
 import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
 from nnaug import batch
-from nnaug.app import build_loop, config_dir, run, simulate
+from nnaug.app import ALL_CORES_FROM, build_loop, config_dir, run, simulate, torch_threads
 
 
 def _cfg(*overrides):
@@ -82,3 +83,11 @@ def test_batched_run_writes_per_member_metrics_and_the_best(tmp_path):
     arrays = np.load(tmp_path / "trajectory.npz")
     assert arrays["y"].shape == (3, 200) and arrays["t"].shape == (200,)
     assert np.all(np.isfinite(arrays["y"][1:]))
+
+
+@pytest.mark.parametrize("threads, members, expected", [
+    (None, 1, 1), (None, ALL_CORES_FROM - 1, 1), (None, ALL_CORES_FROM, os.cpu_count()), (3, 4096, 3), (0, 1, 0)])
+def test_torch_threads_by_batch_size(threads, members, expected):
+    """sim.threads null: one thread for small batches, every core for large ones; a number is used as given."""
+    cfg = _cfg("sim.threads=null" if threads is None else f"sim.threads={threads}")
+    assert torch_threads(cfg, members) == expected
