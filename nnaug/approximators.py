@@ -6,6 +6,7 @@ trains it along. Adding one is a subclass plus a YAML file under ``configs/appro
 """
 
 import abc
+from typing import Final
 
 import torch
 from torch import nn
@@ -17,6 +18,16 @@ def _centres_generator(seed: int) -> torch.Generator:
 
 def _seeds(seed) -> list[int]:
     return [int(seed)] if isinstance(seed, int) else [int(s) for s in seed]
+
+
+def output_layer(phi: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
+    r""":math:`\nu_{ad} = \hat W^T\phi` of each member (eq. 19), (B, 1) for ``phi`` and ``W`` (B, n_basis).
+
+    One matrix product for a single member, where a product per member would cost twice as much.
+    """
+    if phi.shape[0] == 1:
+        return torch.mm(phi, W.t())
+    return torch.linalg.vecdot(phi, W).unsqueeze(1)
 
 
 class Approximator(nn.Module, abc.ABC):
@@ -45,7 +56,8 @@ class Approximator(nn.Module, abc.ABC):
     def forward(self, eta: torch.Tensor, params: list[torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor]]:
         r"""``(nu_ad, regressors)`` for features ``eta`` (B, n_eta).
 
-        ``nu_ad`` is (B,); ``regressors[i]`` has the shape of ``params[i]`` and is the direction
+        ``nu_ad`` is (B, 1), a column like every loop signal (:func:`output_layer` gives
+        :math:`\hat W^T\phi`); ``regressors[i]`` has the shape of ``params[i]`` and is the direction
         :math:`\partial\nu_{ad}/\partial\theta_i` (linearised where the approximator is not linear
         in its parameters) that the update law filters through :math:`T^{-1}(s)` and trains along.
         """
@@ -79,6 +91,8 @@ class GaussianRBF(Approximator):
 
     The bias coordinate of every centre is 1, so the constant input does not change distances.
     """
+
+    batched: Final[bool]
 
     def __init__(self, n_eta: int, n_centers: int = 78, width: float = 5**0.5, grid_levels: int = 5,
                  placement: str = "random", seed=0):
@@ -131,7 +145,7 @@ class GaussianRBF(Approximator):
 
     def forward(self, eta: torch.Tensor, params: list[torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor]]:
         phi = self.basis(eta)
-        return torch.linalg.vecdot(phi, params[0]), [phi]
+        return output_layer(phi, params[0]), [phi]
 
 
 class SingleHiddenLayer(Approximator):
@@ -198,6 +212,6 @@ class SingleHiddenLayer(Approximator):
         sigma = torch.cat([torch.full_like(z[:, :1], self.bias_unit), s], 1)
         rho_W = sigma - torch.cat([torch.zeros_like(z[:, :1]), ds * z], 1)
         rho_V = eta.unsqueeze(2) * (W[:, 1:] * ds).unsqueeze(1)
-        return torch.linalg.vecdot(sigma, W), [rho_W, rho_V]
+        return output_layer(sigma, W), [rho_W, rho_V]
 
 

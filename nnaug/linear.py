@@ -5,6 +5,7 @@ Every block here is continuous-time; :func:`discretise` samples it exactly (ZOH)
 
 
 from collections.abc import Sequence
+from typing import Final
 
 import control as ct
 import numpy as np
@@ -155,6 +156,11 @@ class ColumnFilter(nn.Module):
     .. math::
         z^+ = A z + B u, \qquad y = C z
     """
+
+    order: Final[int]
+    a: Final[float]
+    b: Final[float]
+    unit_gain: Final[bool]
 
     def __init__(self, sys: ct.StateSpace):
         super().__init__()

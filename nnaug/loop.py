@@ -16,6 +16,7 @@ import logging
 import math
 import warnings
 from dataclasses import dataclass
+from typing import Final
 
 import control as ct
 import numpy as np
@@ -69,9 +70,15 @@ class Stepper(nn.Module):
     compiled, as converting them costs milliseconds a call.
     """
 
+    friction: Final[bool]
+    friction_batched: Final[bool]
+    v_c: Final[float]
+    v_s: Final[float]
+    saturates: Final[bool]
+    limit: Final[float]
+    inv_D_r: Final[float]
     inputs: list[torch.Tensor]
     nxt: list[torch.Tensor]
-    X: list[torch.Tensor]
     Xv: list[torch.Tensor]
     v: list[torch.Tensor]
     y_ad: list[torch.Tensor]
@@ -107,17 +114,18 @@ class Stepper(nn.Module):
 
     def release(self) -> None:
         """Drop the views of the last run (and the buffers they keep alive)."""
-        for name in ("inputs", "nxt", "X", "Xv", "v", "y_ad", "u_lin", "deficit", "sample", "line_rows", "S",
+        for name in ("inputs", "nxt", "Xv", "v", "y_ad", "u_lin", "deficit", "sample", "line_rows", "S",
                      "W_hist"):
             setattr(self, name, [])
         self.slots, self.snaps = [], []
 
-    def apply_friction(self, x: torch.Tensor, v: torch.Tensor, b_res: torch.Tensor) -> None:
-        """Add the friction of the step to the (stuck) next state ``x``, given the free velocity ``v``."""
+    def apply_friction(self, v: torch.Tensor) -> None:
+        """Replace the free velocity ``v`` of the step by the velocity left after friction, which the
+        next product adds to the stuck state."""
         if self.friction_batched:
-            x.addmm_(residual_velocity_batched(v, self.v_c_t, self.v_s_t), b_res)
+            residual_velocity_batched(v, self.v_c_t, self.v_s_t, out=v)
         elif self.friction:
-            x.addmm_(residual_velocity(v, self.v_c, self.v_s), b_res)
+            residual_velocity(v, self.v_c, self.v_s, out=v)
 
     def saturate(self, xv: torch.Tensor, u: torch.Tensor, deficit: torch.Tensor, b_d: torch.Tensor) -> None:
         r"""Saturation :math:`\delta = g(u)` (eq. 33) of the control ``u``: record ``deficit = g(u) - u``
@@ -126,18 +134,18 @@ class Stepper(nn.Module):
         xv.addmm_(deficit, b_d)
 
     def forward(self, k0: int, n: int, p0: int, adaptive: bool, M: torch.Tensor, params: list[torch.Tensor],
-                zf: list[torch.Tensor], b_nu: torch.Tensor, b_d: torch.Tensor,
-                b_res: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+                zf: list[torch.Tensor], b_nu: torch.Tensor,
+                b_d: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         """Samples ``k0 .. k0+n-1`` into history rows ``p0 ..``; returns the new parameters and filter
         states. The output weights after the sample in row ``p`` are written to ``W_hist[p]``, and
         with ``snap_every`` > 0 parameter ``j`` after sample ``k = i snap_every`` to ``snaps[j][i]``.
 
-        ``inputs[p]`` is ``[exogenous inputs | x]`` of row ``p``, ``nxt[p]`` the rest of the row, which
+        ``inputs[p]`` is ``[exogenous inputs | x | v]`` of row ``p``, ``nxt[p]`` the rest of the row, which
         one product with ``M`` gives from ``inputs[p - 1]``.
 
         The actuator and friction act after ``nu_ad``, friction on the velocity that includes both.
         """
-        inputs, nxt, X, Xv, v, y_ad = self.inputs, self.nxt, self.X, self.Xv, self.v, self.y_ad
+        inputs, nxt, Xv, v, y_ad = self.inputs, self.nxt, self.Xv, self.v, self.y_ad
         u_lin, deficit, sample, slots, line_rows, S = self.u_lin, self.deficit, self.sample, self.slots, \
             self.line_rows, self.S
         W_hist, snaps, snap_every, d, n_slots = self.W_hist, self.snaps, self.snap_every, self.d, self.n_slots
@@ -148,17 +156,17 @@ class Stepper(nn.Module):
             slots[row][slot].copy_(sample[p])
             if adaptive:
                 nu_ad, regressors = self.approximator(torch.mm(line_rows[row], S[slot]), params)
-                Xv[p].addr_(nu_ad, b_nu)
+                Xv[p].addmm_(nu_ad, b_nu)
                 if self.saturates:
-                    self.saturate(Xv[p], torch.sub(u_lin[p], nu_ad.unsqueeze(1), alpha=self.inv_D_r), deficit[p], b_d)
-                self.apply_friction(X[p], v[p], b_res)
+                    self.saturate(Xv[p], torch.sub(u_lin[p], nu_ad, alpha=self.inv_D_r), deficit[p], b_d)
+                self.apply_friction(v[p])
                 reg_f = self.spr.outputs(zf)
                 params = self.update_law.step(params, y_ad[p], reg_f, W_hist[p])
                 zf = [self.spr.step(z, r) for z, r in zip(zf, regressors)]
             else:
                 if self.saturates:
                     self.saturate(Xv[p], u_lin[p], deficit[p], b_d)
-                self.apply_friction(X[p], v[p], b_res)
+                self.apply_friction(v[p])
             if snap_every > 0 and k % snap_every == 0:
                 for j in range(len(params)):
                     snaps[j][k // snap_every].copy_(params[j])
@@ -224,33 +232,39 @@ class AugmentedLoop(nn.Module):
         if sys.state_labels[i_om] != f"plant_x[{i_om}]":
             raise AssertionError("the plant's states must lead the fused state")
         # row of the history: [e(k+1) | x(k+1) | v(k+1) | outputs(k) | deficit(k)], e the exogenous
-        # inputs (written ahead for each chunk), v the friction-free velocity of disk 3; the linear
-        # part writes 0 as deficit
+        # inputs (written ahead for each chunk), v the friction-free velocity of disk 3 until the
+        # friction law replaces it by the velocity v+ left after friction; the linear part writes 0
+        # as deficit
         self.n_e = len(INPUTS) - N_NONLINEAR
         self.x_cols = slice(self.n_e, self.n_e + self.n_x)
         self.columns = {name: self.x_cols.stop + 1 + i for i, name in enumerate(self.outputs)}
         self.columns["u"] = self.n_e + self._state_slice(sys, "delay").start  # u(k) is the delay's next state
         self.width = self.x_cols.stop + 2 + len(self.outputs)
         self.columns["deficit"] = self.width - 1
-        # friction: x+ = x_free + f b_f with f = k (v - v_res); the term k v b_f (full stick) is
-        # linear and folded into the matrices as x_free P, leaving -k v_res b_f per step
+        # friction: x+ = x_free + f b_f with f = k (v+ - v); the term -k v b_f (full stick) is
+        # linear and folded into the matrices as x_free P, leaving v+ b_res, b_res = k b_f: the state
+        # stored in the row is the stuck one, and the next product adds v+ b_res from the v column
         g = float(sys.B[i_om, 1])
         self.v_c, self.v_s = plant.coulomb * g, plant.stiction * g
-        P = np.eye(self.n_x)
+        P, b_res = np.eye(self.n_x), np.zeros((1, self.n_x))
         if plant.has_friction:
             P[i_om] -= sys.B[:, 1] / g
+            b_res = sys.B[:, 1:2].T / g
         ext = slice(N_NONLINEAR, None)
         for (lc, ad), s in fused.items():
             stuck = lambda Bt: np.hstack([Bt @ P, Bt[:, i_om:i_om + 1]])  # noqa: E731
             row = lambda xv, out: np.hstack([xv, out, np.zeros((xv.shape[0], 1))])  # noqa: E731
-            # [e | x] -> [x+ | v+ | outputs | 0]
+            # [e | x | v+] -> [x+ | v | outputs | 0], x stuck
+            from_x = row(stuck(s.A.T), s.C.T)
             self.register_buffer(f"M{lc}{ad}", torch.as_tensor(np.vstack([row(stuck(s.B[:, ext].T), s.D[:, ext].T),
-                                                                         row(stuck(s.A.T), s.C.T)])))
-        self.register_buffer("b_nu", torch.as_tensor(stuck(sys.B[:, :1].T)[0]))
-        self.register_buffer("b_res", torch.as_tensor(sys.B[:, 1:2].T / g))
+                                                                         from_x, b_res @ from_x])))
+        self.register_buffer("b_nu", torch.as_tensor(stuck(sys.B[:, :1].T)))
         self.register_buffer("b_d", torch.as_tensor(stuck(sys.B[:, 2:3].T)))
         self.plant_states, self.plant_output = blocks[0].nstates, blocks[0].C[0]
-        self.register_buffer("R", torch.as_tensor(self._realignment(sys, model, [c.name for c in compensator])))
+        # realignment of [x | v+]: the state x + v+ b_res, then x <- x R^T and v+ <- 0
+        R = self._realignment(sys, model, [c.name for c in compensator])
+        self.register_buffer("R", torch.as_tensor(np.block([[R.T, np.zeros((self.n_x, 1))],
+                                                            [b_res @ R.T, np.zeros((1, 1))]])))
         self.features_block = slice(self.x_cols.stop + 1, self.x_cols.stop + 1 + len(features.signals))
         self.stepper = Stepper(approximator, update_law, self.spr, plant.has_friction, self.v_c, self.v_s,
                                limit, self.D_r)
@@ -363,21 +377,20 @@ class AugmentedLoop(nn.Module):
 
         H = torch.zeros(L + C, batch, self.width, dtype=dtype, device=device)
         x_cols, i_v, i_yad, i_u = self.x_cols, self.x_cols.stop, self.columns["y_ad"], self.columns["u_lin"]
-        spans = {"inputs": slice(0, x_cols.stop), "nxt": slice(x_cols.start, None), "X": x_cols,
-                 "Xv": slice(x_cols.start, i_v + 1), "v": slice(i_v, i_v + 1), "y_ad": slice(i_yad, i_yad + 1),
+        spans = {"inputs": slice(0, i_v + 1), "nxt": slice(x_cols.start, None), "Xv": slice(x_cols.start, i_v + 1),
+                 "v": slice(i_v, i_v + 1), "y_ad": slice(i_yad, i_yad + 1),
                  "u_lin": slice(i_u, i_u + 1), "deficit": slice(self.width - 1, None), "sample": self.features_block}
         views = {name: list(H[:, :, span].unbind(0)) for name, span in spans.items()}  # one view a row
-        X = views["X"]
+        Xv = views["Xv"]
         line = self.features.delay_line(self.dt, batch, dtype, device)
         # weights after sample in history row p live in W_hist[p]; row 0 carries them between chunks
         W_hist = torch.zeros(L + C, batch, n_w, dtype=dtype, device=device)
         W_rows = W_hist.unbind(0)
         params = self.approximator.init_params(batch, dtype, device)
         params[0] = W_rows[0].copy_(params[0])
+        _check_approximator(self.approximator, params, torch.zeros(batch, self.features.n_eta, dtype=dtype,
+                                                                   device=device))
         names = self.approximator.param_names
-        if len(names) != len(params):
-            raise ValueError(f"{type(self.approximator).__name__}.param_names={names}: "
-                             f"needs one name for each of its {len(params)} parameters")
         n_snap = -(-T // weights_every) if weights_every else 0
         snap_store = [torch.zeros(n_snap, *p.shape, dtype=dtype, device=device) for p in params]
         snaps = [list(s.unbind(0)) for s in snap_store]
@@ -403,11 +416,10 @@ class AugmentedLoop(nn.Module):
                 for s0, s1 in _segments(changes, k0, k0 + n):
                     m = mode[s0]
                     if m & 1 and self.realign and s0 > 0 and not mode[s0 - 1] & 1:
-                        X[s0 - k0].copy_(X[s0 - k0] @ self.R.T)
+                        Xv[s0 - k0].copy_(Xv[s0 - k0] @ self.R)
                         for z in zf:
                             z.zero_()
-                    params, zf = stepper(s0, s1 - s0, L + s0 - k0, bool(m & 1), M[m], params, zf, self.b_nu, self.b_d,
-                                         self.b_res)
+                    params, zf = stepper(s0, s1 - s0, L + s0 - k0, bool(m & 1), M[m], params, zf, self.b_nu, self.b_d)
                     if not m & 1:  # frozen weights, not written by the stepper: into the rows recorded
                         W_hist[L + s0 - k0 + -s0 % record_every:L + s1 - k0:record_every] = params[0]
                 r0, r1 = k0 // record_every, (k0 + n - 1) // record_every + 1
@@ -454,6 +466,19 @@ class AugmentedLoop(nn.Module):
         n_snap = -(-T // weights_every)
         return Trajectory(sig, status, t_div, t[:T:weights_every].cpu().numpy(),
                           {name: s[:n_snap].cpu().numpy() for name, s in zip(names, snap_store)})
+
+
+def _check_approximator(approximator: Approximator, params: list[torch.Tensor], eta: torch.Tensor) -> None:
+    """Refuse, in one line naming the class, an approximator whose ``param_names`` or outputs for the
+    features ``eta`` (B, n_eta) do not fit its parameters ``params``."""
+    name, names = type(approximator).__name__, approximator.param_names
+    if len(names) != len(params):
+        raise ValueError(f"{name}.param_names={names}: needs one name for each of its {len(params)} parameters")
+    nu_ad, regressors = approximator(eta, params)
+    shapes, wanted = [tuple(r.shape) for r in regressors], [tuple(p.shape) for p in params]
+    if tuple(nu_ad.shape) != (eta.shape[0], 1) or shapes != wanted:
+        raise ValueError(f"{name}.forward returned nu_ad {tuple(nu_ad.shape)} and regressors {shapes}: "
+                         f"needs nu_ad {(eta.shape[0], 1)} and regressors shaped like the parameters, {wanted}")
 
 
 def _first_diverged(x: torch.Tensor, live: torch.Tensor, bound: float) -> dict[int, int] | None:

@@ -12,7 +12,7 @@ from torch.nn import functional as F
 INTEGRATORS = ("rk4", "zoh")
 
 
-def residual_velocity(v: torch.Tensor, v_c: float, v_s: float) -> torch.Tensor:
+def residual_velocity(v: torch.Tensor, v_c: float, v_s: float, out: torch.Tensor | None = None) -> torch.Tensor:
     r"""Velocity left at the end of a step by a Coulomb + static friction law (velocity level).
 
     ``v`` is the velocity the disk would reach without friction, and :math:`v_c`, :math:`v_s` are
@@ -25,14 +25,19 @@ def residual_velocity(v: torch.Tensor, v_c: float, v_s: float) -> torch.Tensor:
         \;=\; \mathrm{hardshrink}(\mathrm{softshrink}(v, v_c),\, v_s - v_c)
 
     The friction torque is proportional to :math:`v^+ - v`, so a disk at rest stays at rest under
-    any torque below :math:`f_s`.
+    any torque below :math:`f_s`. With ``out`` (which may be ``v``), :math:`v^+` is written there.
     """
-    return F.hardshrink(F.softshrink(v, v_c), v_s - v_c)
+    if out is None:
+        return F.hardshrink(F.softshrink(v, v_c), v_s - v_c)
+    return torch.hardshrink(F.softshrink(v, v_c), v_s - v_c, out=out)
 
 
-def residual_velocity_batched(v: torch.Tensor, v_c: torch.Tensor, v_s: torch.Tensor) -> torch.Tensor:
+def residual_velocity_batched(v: torch.Tensor, v_c: torch.Tensor, v_s: torch.Tensor,
+                              out: torch.Tensor | None = None) -> torch.Tensor:
     """:func:`residual_velocity` with per-member levels ``v_c``, ``v_s`` (B, 1)."""
-    return torch.where(v.abs() > v_s, v - v_c * torch.sign(v), torch.zeros_like(v))
+    if out is None:
+        return torch.where(v.abs() > v_s, v - v_c * torch.sign(v), torch.zeros_like(v))
+    return torch.where(v.abs() > v_s, v - v_c * torch.sign(v), torch.zeros_like(v), out=out)
 
 
 class TorsionalPendulum(nn.Module):

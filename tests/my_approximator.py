@@ -18,7 +18,7 @@ import math
 import numpy as np
 import torch
 
-from nnaug.approximators import Approximator
+from nnaug.approximators import Approximator, output_layer
 
 
 class CosineFeatures(Approximator):
@@ -45,7 +45,7 @@ class CosineFeatures(Approximator):
 
     def forward(self, eta: torch.Tensor, params: list[torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor]]:
         phi = torch.cos(eta @ self.omega + self.b)
-        return torch.linalg.vecdot(phi, params[0]), [phi]
+        return output_layer(phi, params[0]), [phi]
 
 
 class QuadraticFeatures(Approximator):
@@ -63,4 +63,4 @@ class QuadraticFeatures(Approximator):
 
     def forward(self, eta, params):
         phi = self.scale * eta[:, self.i] * eta[:, self.j]
-        return (phi * params[0]).sum(1), [phi]
+        return (phi * params[0]).sum(1, keepdim=True), [phi]

@@ -33,16 +33,17 @@ def test_basis_equals_direct_formula(n_eta, n_centers, width):
     assert phi[-1, 0] == pytest.approx(1.0, abs=1e-14)
 
 
-def test_forward_is_weighted_sum():
+@pytest.mark.parametrize("B", [1, 3])  # output_layer: one product for a single member, vecdot for several
+def test_forward_is_weighted_sum(B):
     rbf = GaussianRBF(12, seed=1)
     rng = np.random.default_rng(2)
-    eta, W = rng.normal(size=(3, 12)), rng.normal(size=(3, 78))
+    eta, W = rng.normal(size=(B, 12)), rng.normal(size=(B, 78))
     nu, regressors = rbf(torch.as_tensor(eta), [torch.as_tensor(W)])
-    assert len(regressors) == 1 and nu.shape == (3,)
+    assert len(regressors) == 1 and nu.shape == (B, 1)
     phi = regressors[0]
     ref_phi = naive_basis(eta, rbf.centers.numpy(), 5**0.5)
     np.testing.assert_allclose(phi.numpy(), ref_phi, rtol=1e-12)
-    np.testing.assert_allclose(np.asarray(nu).reshape(3), (W * ref_phi).sum(1), rtol=1e-12)
+    np.testing.assert_allclose(nu.numpy()[:, 0], (W * ref_phi).sum(1), rtol=1e-12)
 
 
 def test_float32_basis():
@@ -142,9 +143,9 @@ def test_shl_forward_and_regressors_equal_direct_formula(activation):
     shl, eta, W, V = shl_case(activation)
     nu, regs = shl(torch.as_tensor(eta), [torch.as_tensor(W), torch.as_tensor(V)])
     ref_nu, ref_W, ref_V = naive_shl(eta, W, V, activation, 1.7, 0.8)
-    assert nu.shape == (4,) and len(regs) == 2
+    assert nu.shape == (4, 1) and len(regs) == 2
     assert regs[0].shape == W.shape and regs[1].shape == V.shape
-    np.testing.assert_allclose(nu.numpy(), ref_nu, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(nu.numpy()[:, 0], ref_nu, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(regs[0].numpy(), ref_W, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(regs[1].numpy(), ref_V, rtol=1e-12, atol=1e-14)
     assert shl.n_basis == 6
@@ -167,7 +168,7 @@ def test_shl_regressors_are_the_derivatives_of_nu(activation):
     np.testing.assert_allclose(regs[0].detach().numpy() + correction, dW.numpy(), rtol=1e-12, atol=1e-15)
 
     def nu_of(Wn, Vn):
-        return shl(eta_t, [torch.as_tensor(Wn), torch.as_tensor(Vn)])[0].numpy()
+        return shl(eta_t, [torch.as_tensor(Wn), torch.as_tensor(Vn)])[0].numpy()[:, 0]
 
     h = 1e-6
     fd_V = np.empty_like(V)

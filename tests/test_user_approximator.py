@@ -5,6 +5,7 @@ formula; and it runs whether or not TorchScript can compile it."""
 
 import logging
 import os
+import re
 import subprocess
 from pathlib import Path
 
@@ -189,4 +190,22 @@ def test_unnamed_extra_parameter_is_refused_with_its_class():
     loop = make_loop(features=features, approximator=TwoParameters(features.n_eta))
     t = grid(0.05)
     with pytest.raises(ValueError, match=r"^TwoParameters.param_names=\('W',\): needs one name for each of its 2 "):
+        run(loop, t, torch.zeros_like(t), adaptive=True)
+
+
+def test_output_of_the_wrong_shape_is_refused_with_its_class():
+    """nu_ad as (B,) instead of the column (B, 1): one line naming the class and both shapes, before any
+    sample is simulated."""
+    features = DelayedIO()
+
+    class FlatOutput(CosineFeatures):
+        def forward(self, eta, params):
+            nu_ad, regressors = super().forward(eta, params)
+            return nu_ad.squeeze(1), regressors
+
+    loop = make_loop(features=features, approximator=FlatOutput(features.n_eta))
+    t = grid(0.05)
+    message = ("FlatOutput.forward returned nu_ad (1,) and regressors [(1, 32)]: "
+               "needs nu_ad (1, 1) and regressors shaped like the parameters, [(1, 32)]")
+    with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
         run(loop, t, torch.zeros_like(t), adaptive=True)
