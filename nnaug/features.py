@@ -98,6 +98,7 @@ class DelayLine:
             for i, (name, lag, scale) in enumerate(entries):
                 S[slot, ((slot - lag // self.d) % self.n_slots) * w + signals.index(name), i] = 1.0 / scale
         self.S = S.unbind(0)
+        self.reach = max(lags)  # samples back from the present that eta reads
         self.rows = self.G.unbind(1)
         self.slots = [[row[:, s * w:(s + 1) * w] for s in range(self.n_slots)] for row in self.rows]
 

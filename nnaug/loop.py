@@ -133,11 +133,11 @@ class Stepper(nn.Module):
         torch.sub(torch.clamp(u, -self.limit, self.limit), u, out=deficit)
         xv.addmm_(deficit, b_d)
 
-    def forward(self, k0: int, n: int, p0: int, adaptive: bool, M: torch.Tensor, params: list[torch.Tensor],
+    def forward(self, k0: int, n: int, p0: int, adaptive: bool, push_from: int, M: torch.Tensor, params: list[torch.Tensor],
                 zf: list[torch.Tensor], b_nu: torch.Tensor,
                 b_d: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         """Samples ``k0 .. k0+n-1`` into history rows ``p0 ..``; returns the new parameters and filter
-        states. The output weights after the sample in row ``p`` are written to ``W_hist[p]``, and
+        states. The samples from ``push_from`` on go into the delay line. The output weights after the sample in row ``p`` are written to ``W_hist[p]``, and
         with ``snap_every`` > 0 parameter ``j`` after sample ``k = i snap_every`` to ``snaps[j][i]``.
 
         ``inputs[p]`` is ``[exogenous inputs | x | v]`` of row ``p``, ``nxt[p]`` the rest of the row, which
@@ -153,7 +153,8 @@ class Stepper(nn.Module):
             k, p = k0 + i, p0 + i
             torch.mm(inputs[p - 1], M, out=nxt[p])
             row, slot = k % d, (k // d) % n_slots
-            slots[row][slot].copy_(sample[p])
+            if k >= push_from:
+                slots[row][slot].copy_(sample[p])
             if adaptive:
                 nu_ad, regressors = self.approximator(torch.mm(line_rows[row], S[slot]), params)
                 Xv[p].addmm_(nu_ad, b_nu)
@@ -373,6 +374,7 @@ class AugmentedLoop(nn.Module):
         mode = (linear_on.long() * 2 + adaptive_on.long()).cpu()
         changes = [0, *(torch.nonzero(mode[1:] != mode[:-1]).flatten() + 1).tolist()]  # where the mode changes
         mode = mode.tolist()
+        switch_ons = [k for k in changes if mode[k] & 1]
         M = {2 * lc + ad: getattr(self, f"M{lc}{ad}") for lc in (0, 1) for ad in (0, 1)}
 
         H = torch.zeros(L + C, batch, self.width, dtype=dtype, device=device)
@@ -419,7 +421,9 @@ class AugmentedLoop(nn.Module):
                         Xv[s0 - k0].copy_(Xv[s0 - k0] @ self.R)
                         for z in zf:
                             z.zero_()
-                    params, zf = stepper(s0, s1 - s0, L + s0 - k0, bool(m & 1), M[m], params, zf, self.b_nu, self.b_d)
+                    push_from = _push_from(switch_ons, s0, line.reach, T) if not m & 1 else s0
+                    params, zf = stepper(s0, s1 - s0, L + s0 - k0, bool(m & 1), push_from, M[m], params, zf, self.b_nu,
+                                         self.b_d)
                     if not m & 1:  # frozen weights, not written by the stepper: into the rows recorded
                         W_hist[L + s0 - k0 + -s0 % record_every:L + s1 - k0:record_every] = params[0]
                 r0, r1 = k0 // record_every, (k0 + n - 1) // record_every + 1
@@ -500,6 +504,14 @@ def _set_fusion_strategy(strategy: list[tuple[str, int]]) -> list[tuple[str, int
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         return torch.jit.set_fusion_strategy(strategy)
+
+
+def _push_from(switch_ons: list[int], k: int, reach: int, T: int) -> int:
+    """First sample from ``k`` on that the delay line must hold, of ``T``: ``reach`` samples before the
+    next of the sorted ``switch_ons`` of the adaptive element (none before them is ever read); ``T``
+    if there is none."""
+    i = bisect.bisect_right(switch_ons, k)
+    return max(k, switch_ons[i] - reach) if i < len(switch_ons) else T
 
 
 def _segments(changes: list[int], k0: int, k1: int):

@@ -78,6 +78,31 @@ def test_law_with_approximator_through_the_loop(approx_name, law_name, caplog):
         assert sig["w_norm"].max() <= 1.0
 
 
+def test_late_switch_ons_see_the_whole_feature_window():
+    """Two windows of the element, each switching on more than the features' reach (0.5 s) after the
+    last one or the start, which is when the loop starts filling the delay line: nu_ad and ||W|| still
+    equal the equations with every lagged sample in eta."""
+    features = DelayedIO()
+    assert (features.n_y - 1) * features.delay == pytest.approx(0.5)  # the oldest y in eta
+    approx = GaussianRBF(features.n_eta, seed=2)
+    loop = make_loop(features=features, approximator=approx, update_law=SigmaModification(gamma=100.0, sigma=0.5),
+                     controller=lead_controller(**LEAD_FIG7))
+    t = grid(T_FINAL)
+    V_d = 0.4 * (torch.sin(t) + torch.sin(15.7 * t))
+
+    def windows(t):
+        return ((t >= 0.8) & (t < 1.4)) | (t >= 2.1)
+
+    sig, traj = run(loop, t, square_wave(t, math.radians(20), math.radians(-20), 2.0), V_d, adaptive=windows)
+    on = windows(t).numpy()
+    assert traj.status == ["ok"] and np.abs(sig["nu_ad"][t.numpy() >= 2.1]).max() > 0.01
+    params0 = [p[0].numpy() for p in approx.init_params(1, torch.float64, "cpu")]
+    nu, w_norm, _ = rebuild_adaptive_path(sig, eta_from_signals(sig, features), on, naive_forward(approx),
+                                          naive_sigma_mod(100.0, 0.5), params0)
+    np.testing.assert_allclose(sig["nu_ad"], nu, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(sig["w_norm"], w_norm, rtol=1e-10, atol=1e-13)
+
+
 @pytest.mark.parametrize("approx_name", ["rbf", "shl"])
 def test_tight_projection_bound_binds_and_holds(approx_name):
     """w_max = 0.05, which the default gains reach within 0.3 s: the recorded ||W|| enters the band
