@@ -133,12 +133,13 @@ class Stepper(nn.Module):
         torch.sub(torch.clamp(u, -self.limit, self.limit), u, out=deficit)
         xv.addmm_(deficit, b_d)
 
-    def forward(self, k0: int, n: int, p0: int, adaptive: bool, push_from: int, M: torch.Tensor, params: list[torch.Tensor],
-                zf: list[torch.Tensor], b_nu: torch.Tensor,
+    def forward(self, k0: int, n: int, p0: int, adaptive: bool, push_from: int, M: torch.Tensor,
+                params: list[torch.Tensor], zf: list[torch.Tensor], b_nu: torch.Tensor,
                 b_d: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         """Samples ``k0 .. k0+n-1`` into history rows ``p0 ..``; returns the new parameters and filter
-        states. The samples from ``push_from`` on go into the delay line. The output weights after the sample in row ``p`` are written to ``W_hist[p]``, and
-        with ``snap_every`` > 0 parameter ``j`` after sample ``k = i snap_every`` to ``snaps[j][i]``.
+        states. The samples from ``push_from`` on go into the delay line. The output weights after
+        the sample in row ``p`` are written to ``W_hist[p]``, and with ``snap_every`` > 0 parameter
+        ``j`` after sample ``k = i snap_every`` to ``snaps[j][i]``.
 
         ``inputs[p]`` is ``[exogenous inputs | x | v]`` of row ``p``, ``nxt[p]`` the rest of the row, which
         one product with ``M`` gives from ``inputs[p - 1]``.
