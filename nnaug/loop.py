@@ -150,6 +150,7 @@ class Stepper(nn.Module):
         u_lin, deficit, sample, slots, line_rows, S = self.u_lin, self.deficit, self.sample, self.slots, \
             self.line_rows, self.S
         W_hist, snaps, snap_every, d, n_slots = self.W_hist, self.snaps, self.snap_every, self.d, self.n_slots
+        next_snap = -(-k0 // snap_every) * snap_every if snap_every > 0 else -1
         for i in range(n):
             k, p = k0 + i, p0 + i
             torch.mm(inputs[p - 1], M, out=nxt[p])
@@ -169,9 +170,10 @@ class Stepper(nn.Module):
                 if self.saturates:
                     self.saturate(Xv[p], u_lin[p], deficit[p], b_d)
                 self.apply_friction(v[p])
-            if snap_every > 0 and k % snap_every == 0:
+            if k == next_snap:
                 for j in range(len(params)):
                     snaps[j][k // snap_every].copy_(params[j])
+                next_snap += snap_every
         return params, zf
 
 
