@@ -63,7 +63,7 @@ class Trajectory:
 class Stepper(nn.Module):
     """The per-sample work of the loop over a run of samples in one schedule mode.
 
-    Written to be compiled by TorchScript (the Python overhead of ~15 small operations a sample
+    Written to be compiled by TorchScript (the Python overhead of ~13 small operations a sample
     is most of the cost at small batch); it runs as plain Python when a part is not scriptable.
     The history rows, delay-line slots and weight slots are lists of views, so a step allocates
     nothing but its temporaries; :meth:`bind` hands them over once a run, before the stepper is
