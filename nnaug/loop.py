@@ -165,7 +165,8 @@ class Stepper(nn.Module):
                 self.apply_friction(v[p])
                 reg_f = self.spr.outputs(zf)
                 params = self.update_law.step(params, y_ad[p], reg_f, W_hist[p])
-                zf = [self.spr.step(z, r) for z, r in zip(zf, regressors)]
+                for j in range(len(zf)):
+                    zf[j] = self.spr.step(zf[j], regressors[j])
             else:
                 if self.saturates:
                     self.saturate(Xv[p], u_lin[p], deficit[p], b_d)

@@ -7,6 +7,7 @@ Each law moves every parameter :math:`\\theta_i` of the approximator along its f
 """
 
 import abc
+from typing import Final
 
 import torch
 from torch import nn
@@ -85,10 +86,13 @@ class SigmaModification(UpdateLaw):
         How one sample of the law is taken.
     """
 
+    #: one member with scalar gains (set by :meth:`prepare`): the update of W is then one product
+    single: Final[bool]
+
     def __init__(self, gamma=100.0, sigma=0.5, gamma_v=None, integrator: str = "exact"):
         super().__init__(gamma, gamma_v, integrator)
         self.register_buffer("sigma", _column(sigma, "sigma"))
-        self.scalar = True
+        self.scalar, self.single = True, False
         self.a: list[float] = []
         self.neg_c: list[float] = []
         self.a_t: list[torch.Tensor] = []
@@ -110,24 +114,29 @@ class SigmaModification(UpdateLaw):
         super().prepare(dt, batch)
         coef = [self.coefficients(dt, i) for i in (0, 1)]
         self.scalar = all(a.numel() == 1 and c.numel() == 1 for a, c in coef)
+        self.single = self.scalar and batch == 1
         self.a, self.neg_c = [float(a[0, 0]) for a, _ in coef], [-float(c[0, 0]) for _, c in coef]
         self.a_t, self.neg_c_t = [a for a, _ in coef], [-c for _, c in coef]
 
     def step(self, params: list[torch.Tensor], y_ad: torch.Tensor, reg_f: list[torch.Tensor],
              out: torch.Tensor) -> list[torch.Tensor]:
-        new: list[torch.Tensor] = []
-        for i, (p, r) in enumerate(zip(params, reg_f)):
-            j = min(i, 1)
-            target = out if i == 0 else p
-            y = y_ad if p.dim() == 2 else y_ad.view([y_ad.shape[0]] + [1] * (p.dim() - 1))
-            if self.scalar and p.dim() == 2 and p.shape[0] == 1:  # one op: a p + (-c) y_ad rho_f as (1, 1) @ (1, n)
-                new.append(torch.addmm(p, y, r, beta=self.a[j], alpha=self.neg_c[j], out=target))
-            elif self.scalar:
-                new.append(torch.mul(p, self.a[j], out=target).addcmul_(y, r, value=self.neg_c[j]))
-            else:
-                a, nc = _like(self.a_t[j], p), _like(self.neg_c_t[j], p)
-                new.append(torch.mul(p, a, out=target).addcmul_(y * nc, r))
+        if self.single:  # a W + (-c) y_ad rho_f as one (1, 1) @ (1, n) product
+            new = [torch.addmm(params[0], y_ad, reg_f[0], beta=self.a[0], alpha=self.neg_c[0], out=out)]
+        else:
+            new = [self.update(params[0], y_ad, reg_f[0], 0, out)]
+        for i in range(1, len(params)):
+            new.append(self.update(params[i], y_ad, reg_f[i], 1, params[i]))
         return new
+
+    def update(self, p: torch.Tensor, y_ad: torch.Tensor, r: torch.Tensor, j: int,
+               target: torch.Tensor) -> torch.Tensor:
+        r""":math:`a\theta - c\,\tilde y_{ad}\rho_f` of parameter ``p`` with the gains of kind ``j`` (0: W,
+        1: the others), written to ``target``."""
+        y = y_ad if p.dim() == 2 else y_ad.view([y_ad.shape[0]] + [1] * (p.dim() - 1))
+        if self.scalar:
+            return torch.mul(p, self.a[j], out=target).addcmul_(y, r, value=self.neg_c[j])
+        a, nc = _like(self.a_t[j], p), _like(self.neg_c_t[j], p)
+        return torch.mul(p, a, out=target).addcmul_(y * nc, r)
 
 
 class EModification(UpdateLaw):
