@@ -141,7 +141,7 @@ class GaussianRBF(Approximator):
         if self.batched:
             e = eta.unsqueeze(1)
             return torch.baddbmm(self.b, e, self.M).baddbmm_(e * e, self.A2).squeeze(1).exp_()
-        return torch.addmm(self.b, eta, self.M).addmm_(eta * eta, self.A2).exp_()
+        return torch.mm(eta, self.M).add_(self.b).addmm_(eta * eta, self.A2).exp_()
 
     def forward(self, eta: torch.Tensor, params: list[torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor]]:
         phi = self.basis(eta)
