@@ -1,10 +1,11 @@
 """GPU check: the loop on CUDA agrees with the CPU, and its speed for B up to 65 536.
 
-    python benchmarks/gpu_check.py [--steps 4500] [--batches 1024,4096,16384,65536]
+    python benchmarks/gpu_check.py [--steps 4500] [--batches 1024,4096,16384,65536] [--device cuda]
 
 Prints the JSON lines of ``bench_loop.py`` (one fresh process per point) after one line
 comparing a short float64 run on CUDA with the same run on the CPU. Sized to finish in under
 5 minutes on one H100/H200: every point simulates ``--steps`` samples of fig7 (default 4.5 s).
+``--device cpu --steps 50 --batches 4`` runs the same script through on a machine without a GPU.
 """
 
 import argparse
@@ -21,35 +22,37 @@ from hydra.utils import instantiate
 from nnaug.app import build_loop, config_dir
 
 
-def agreement(steps: int) -> dict:
-    """Max |y_cuda - y_cpu| over a short fig7 run of 8 members with different gains, float64."""
+def agreement(steps: int, device: str) -> dict:
+    """Max |y_device - y_cpu| over a short fig7 run of 8 members with different gains, float64."""
     with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
         ys = {}
-        for device in ("cpu", "cuda"):
-            cfg = compose("config", overrides=["experiment=fig7", f"sim.device={device}",
+        for name in ("cpu", device):
+            cfg = compose("config", overrides=["experiment=fig7", f"sim.device={name}",
                                                "update_law.gamma=[25,50,75,100,125,150,175,200]"])
             loop = build_loop(cfg)
             scenario = instantiate(cfg.scenario)
             t = scenario.grid(cfg.sim.dt, cfg.sim.t_final)[:steps]
             s = scenario.signals(t)
-            ys[device] = loop.run(t, s["y_c"], s["V_d"], s["linear_on"], s["adaptive_on"], batch=8).signals["y"]
-    return {"bench": "gpu_agreement", "steps": steps, "max_abs_dy": float(np.abs(ys["cuda"] - ys["cpu"]).max()),
-            "device_name": torch.cuda.get_device_name()}
+            ys[name] = loop.run(t, s["y_c"], s["V_d"], s["linear_on"], s["adaptive_on"], batch=8).signals["y"]
+    name = torch.cuda.get_device_name() if device == "cuda" else device
+    return {"bench": "gpu_agreement", "steps": steps, "device": device, "device_name": name,
+            "max_abs_dy": float(np.abs(ys[device] - ys["cpu"]).max())}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=4500)
     parser.add_argument("--batches", default="1024,4096,16384,65536")
+    parser.add_argument("--device", default="cuda", help="cpu: a dry run of the script without a GPU")
     args = parser.parse_args()
-    if not torch.cuda.is_available():
-        sys.exit("gpu_check: no CUDA device")
-    print(json.dumps(agreement(min(args.steps, 20000))), flush=True)
+    if args.device == "cuda" and not torch.cuda.is_available():
+        sys.exit("gpu_check: no CUDA device (--device cpu runs the script on the CPU)")
+    print(json.dumps(agreement(min(args.steps, 20000), args.device)), flush=True)
     bench = Path(__file__).with_name("bench_loop.py")
     for dtype in ("float32", "float64"):
         for batch in args.batches.split(","):
             subprocess.run([sys.executable, str(bench), "--batch", batch, "--steps", str(args.steps), "--dtype", dtype,
-                            "--device", "cuda"], check=True)
+                            "--device", args.device], check=True)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,27 @@
+"""The benchmark scripts run through and print the JSON lines the README and issue 6 name.
+
+Their figures are measured, never asserted; this checks only that a GPU session can rely on
+``benchmarks/gpu_check.py``, dry-run here on the CPU with a handful of samples."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+#: fields every bench_loop.py line carries
+LOOP_FIELDS = {"batch", "steps", "dtype", "device", "wall_s", "config_steps_per_s", "peak_rss_mb"}
+
+
+def test_gpu_check_runs_through_on_the_cpu():
+    """One agreement line (the same device against the CPU: exactly equal), then one bench_loop line
+    per dtype and batch size, each with the fields and the values asked for."""
+    out = subprocess.run([sys.executable, str(BENCHMARKS / "gpu_check.py"), "--device", "cpu", "--steps", "50",
+                          "--batches", "3"], capture_output=True, text=True, check=True, timeout=300).stdout
+    first, *loops = [json.loads(line) for line in out.splitlines()]
+    assert first["bench"] == "gpu_agreement" and first["max_abs_dy"] == 0.0 and first["steps"] == 50
+    assert [(d["dtype"], d["batch"]) for d in loops] == [("float32", 3), ("float64", 3)]
+    for d in loops:
+        assert LOOP_FIELDS <= d.keys(), LOOP_FIELDS - d.keys()
+        assert d["steps"] == 50 and d["device"] == "cpu" and d["status_ok"] == d["batch"]
+        assert d["wall_s"] > 0 and d["config_steps_per_s"] > 0 and d["peak_rss_mb"] > 0
