@@ -7,8 +7,9 @@ overlays all members.
 
 The scalars, histograms and images, nearly all of the bytes, are written in one go to event
 files of their own beside the writer's (:func:`write_events`): TensorBoard's writer checksums each
-record in pure Python (~150 µs for the 12 scalars of one step), which here is done for all records
-at once with numpy. The writer itself keeps the custom-scalars layout and the hparams.
+record in pure Python (~150 µs for the 12 scalars of one step), which here is done for all short
+records at once with numpy; the long ones (the images) keep TensorBoard's checksum. The writer
+itself keeps the custom-scalars layout and the hparams.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import numpy as np
 from PIL import Image
 from tensorboard.compat.proto.event_pb2 import Event
 from tensorboard.compat.proto.summary_pb2 import HistogramProto, Summary
+from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c as tb_masked_crc32c
 from torch.utils.tensorboard import SummaryWriter
 
 from nnaug.callbacks import flatten
@@ -60,9 +62,23 @@ _CRC_TABLE = _crc_table()
 _FILE_NUMBER = itertools.count()
 
 
+#: bytes from which a record's CRC goes through TensorBoard's own function: one numpy step per byte
+#: position costs ~3 us, TensorBoard ~0.25 us a byte of one record (an image: 0.6 s against 15 ms)
+LONG_RECORD = 4096
+
+
 def masked_crc32c(records: list[bytes]) -> np.ndarray:
-    """TFRecord's masked CRC-32C of each of ``records``, all at once: one numpy step per byte
-    position, over the records that long."""
+    """TFRecord's masked CRC-32C of each of ``records``: for the short ones all at once, one numpy
+    step per byte position over the records that long; for the long ones TensorBoard's own."""
+    long = np.array([len(r) > LONG_RECORD for r in records], dtype=bool)
+    out = np.empty(len(records), dtype=np.uint32)
+    out[long] = [tb_masked_crc32c(records[i]) for i in np.flatnonzero(long).tolist()]
+    out[~long] = _masked_crc32c_short([records[i] for i in np.flatnonzero(~long).tolist()])
+    return out
+
+
+def _masked_crc32c_short(records: list[bytes]) -> np.ndarray:
+    """:func:`masked_crc32c` of short records, one numpy step per byte position."""
     lengths = np.array([len(r) for r in records], dtype=np.int64)
     order = np.argsort(-lengths, kind="stable")
     width = int(lengths.max(initial=0))

@@ -102,7 +102,7 @@ def test_event_records_carry_tensorboards_checksums():
     from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c
 
     rng = np.random.default_rng(1)
-    records = [rng.integers(0, 256, size=n, dtype=np.uint8).tobytes() for n in (0, 1, 8, 8, 13, 300, 4097, 255)]
+    records = [rng.integers(0, 256, size=n, dtype=np.uint8).tobytes() for n in (0, 1, 8, 8, 13, 300, 4096, 4097, 60_000, 255)]
     assert tblog.masked_crc32c(records).tolist() == [masked_crc32c(r) for r in records]
 
 
