@@ -223,12 +223,17 @@ def test_sweep_goes_on_past_failed_runs(cli):
     assert "Traceback" not in stderr
 
 
+#: simulated seconds of the runs that are signalled: long enough that their loop (~10 s here) is
+#: still running when the signal comes, a second or two after it starts
+LONG_RUN_S = 600
+
+
 @pytest.fixture(scope="module")
 def killed(tmp_path_factory):
     """Two long runs, each signalled (SIGINT, SIGTERM) once its loop is being built: name -> (run dir,
     exit status, stdout, stderr)."""
     root = tmp_path_factory.mktemp("killed")
-    procs = {sig: (root / sig.name, start(root / sig.name, "experiment=fig7", "sim.t_final=200",
+    procs = {sig: (root / sig.name, start(root / sig.name, "experiment=fig7", f"sim.t_final={LONG_RUN_S}",
                                           "tensorboard.weights_every=0")) for sig in (signal.SIGINT, signal.SIGTERM)}
     out = {}
     for sig, (run_dir, p) in procs.items():
@@ -252,7 +257,7 @@ def test_run_killed_part_way_writes_complete_results(killed, name):
     assert "Traceback" not in stderr and "status=interrupted" in stdout and f"{name}: stopping" in stdout
     traj, metrics = load_run(run_dir)
     n = len(traj["t"])
-    assert metrics["status"] == "interrupted" and 0 < n < 200_000
+    assert metrics["status"] == "interrupted" and 0 < n < round(LONG_RUN_S / 1e-3)
     assert all(v.shape == (n,) for v in traj.values())
     assert metrics["t_end"] == pytest.approx(traj["t"][-1])
     assert len(tb_scalars(run_dir)) == -(-n // 10)
