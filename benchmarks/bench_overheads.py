@@ -4,16 +4,26 @@
 
 - ``subnormal``: µs for ``exp`` of (B, 78) RBF exponents and for a leaky update ``z = 0.999 z + phi``,
   with normal values and with far-tail ones (results below the smallest normal float), each with
-  subnormals kept and flushed to zero (the loop flushes them while it runs).
+  subnormals kept and flushed to zero (the loop keeps them: flushing changes nothing here).
 - ``dispatch``: µs a call of the same few small operations eager, compiled by TorchScript and by
   ``torch.compile`` (its compile time is printed too), one torch thread.
+- ``single_member``: µs a call, compiled by TorchScript, of each choice the stepper makes for one
+  member (``chosen``) against the form it replaced (``replaced``).
+- ``crc``: ms for the masked CRC-32C of one 60 kB record (an image) and of 4500 records of 300 bytes
+  (a run's scalars), numpy-vectorised against TensorBoard's function (``nnaug.tblog.LONG_RECORD``).
 """
 
 import argparse
 import json
 import time
+from typing import Final
 
 import torch
+from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c as tb_masked_crc32c
+
+from nnaug.approximators import output_layer
+from nnaug.tblog import _masked_crc32c_short
+from nnaug.update_laws import SigmaModification
 
 
 def per_call(fn, calls: int) -> float:
@@ -58,6 +68,99 @@ def subnormal_lines(calls: int) -> list[dict]:
     return lines
 
 
+class Choice(torch.nn.Module):
+    """``n`` samples' worth of one stepper choice for one member, in a TorchScript loop: the form
+    the stepper uses (``chosen``) or the one it replaced."""
+
+    chosen: Final[bool]
+
+    def __init__(self, chosen: bool):
+        super().__init__()
+        dt = torch.float64
+        self.chosen = chosen
+        self.phi, self.W, self.b = (torch.rand(1, 78, dtype=dt) for _ in range(3))
+        self.eta, self.M = torch.rand(1, 12, dtype=dt), torch.rand(12, 78, dtype=dt)
+        self.nu, self.x, self.b6 = torch.rand(1, 1, dtype=dt), torch.zeros(1, 6, dtype=dt), torch.rand(1, 6, dtype=dt)
+        self.nu_flat, self.b6_flat, self.out = self.nu[:, 0].clone(), self.b6[0].clone(), torch.empty(1, 78, dtype=dt)
+
+
+class Nu(Choice):
+    def forward(self, n: int) -> torch.Tensor:
+        out = self.nu
+        for _ in range(n):
+            out = output_layer(self.phi, self.W) if self.chosen else torch.linalg.vecdot(self.phi, self.W)
+        return out
+
+
+class AddNu(Choice):
+    def forward(self, n: int) -> torch.Tensor:
+        for _ in range(n):
+            if self.chosen:
+                self.x.addmm_(self.nu, self.b6)
+            else:
+                self.x.addr_(self.nu_flat, self.b6_flat)
+        return self.x
+
+
+class RbfExponent(Choice):
+    def forward(self, n: int) -> torch.Tensor:
+        out = self.b
+        for _ in range(n):
+            out = torch.mm(self.eta, self.M).add_(self.b) if self.chosen else torch.addmm(self.b, self.eta, self.M)
+        return out
+
+
+class SigmaModStep(Choice):
+    """The law's step, or its W update inside the loop over the parameters that it had before."""
+
+    def __init__(self, chosen: bool):
+        super().__init__(chosen)
+        self.law = SigmaModification()
+        self.law.prepare(1e-3, 1)
+
+    def forward(self, n: int) -> torch.Tensor:
+        params, y, reg = [self.W], self.nu, [self.phi]
+        for _ in range(n):
+            if self.chosen:
+                params = self.law.step(params, y, reg, self.out)
+            else:
+                new: list[torch.Tensor] = []
+                for i, (p, r) in enumerate(zip(params, reg)):
+                    j = min(i, 1)
+                    target = self.out if i == 0 else p
+                    yy = y if p.dim() == 2 else y.view([y.shape[0]] + [1] * (p.dim() - 1))
+                    if p.dim() == 2 and p.shape[0] == 1:
+                        new.append(torch.addmm(p, yy, r, beta=self.law.a[j], alpha=self.law.neg_c[j], out=target))
+                params = new
+        return params[0]
+
+
+def single_member_line(calls: int) -> dict:
+    """µs a sample of each stepper choice for one member against the form it replaced, float64."""
+    line = {"bench": "single_member"}
+    for name, case in (("nu", Nu), ("add_nu", AddNu), ("rbf_exponent", RbfExponent), ("sigma_mod_step", SigmaModStep)):
+        for kind in ("chosen", "replaced"):
+            scripted = torch.jit.script(case(kind == "chosen"))
+            line[f"us_{name}_{kind}"] = round(per_call(lambda s=scripted: s(100), calls // 100) / 100, 2)
+    return line
+
+
+def crc_line() -> dict:
+    """ms for the masked CRC-32C of one long and of many short records, numpy against TensorBoard."""
+    long, short = [bytes(range(256)) * 234], [bytes(range(256))[:300]] * 4500
+    line = {"bench": "crc", "long_bytes": len(long[0]), "short_records": len(short)}
+    for name, records in (("long", long), ("short", short)):
+        for kind, fn in (("numpy", lambda r=records: _masked_crc32c_short(r)),
+                         ("tensorboard", lambda r=records: [tb_masked_crc32c(x) for x in r])):
+            times = []
+            for _ in range(3):
+                start = time.perf_counter()
+                fn()
+                times.append(time.perf_counter() - start)
+            line[f"ms_{name}_{kind}"] = round(1e3 * min(times), 2)
+    return line
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--calls", type=int, default=20000)
@@ -78,6 +181,9 @@ def main() -> None:
             line[f"us_{name}"] = round(per_call(lambda fn=fn: fn(phi, W, z, x), args.calls // 4), 2)
         line["torch_compile_first_call_s"] = round(compile_s, 2)
         print(json.dumps(line), flush=True)
+        torch.jit.set_fusion_strategy([("STATIC", 0), ("DYNAMIC", 0)])  # as while the loop runs
+        print(json.dumps(single_member_line(args.calls)), flush=True)
+        print(json.dumps(crc_line()), flush=True)
 
 
 if __name__ == "__main__":

@@ -46,7 +46,7 @@ DTYPES = {"float64": torch.float64, "float32": torch.float32}
 EXIT_STATUS = {"ok": 0, ConfigError.status: 2, DesignError.status: 2, "diverged": 3, "interrupted": 130}
 #: with ``sim.threads`` null, a batch of this many members or more runs on every core, a smaller one
 #: on one thread (``bench_loop.py --threads``: 16 members 24 % slower on two threads, 1024 members
-#: 30 % faster)
+#: 28 % faster)
 ALL_CORES_FROM = 512
 #: wall time (s) before a run shows its progress bar: short runs stay quiet
 PROGRESS_DELAY = 2.0

@@ -23,7 +23,7 @@ def _seeds(seed) -> list[int]:
 def output_layer(phi: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
     r""":math:`\nu_{ad} = \hat W^T\phi` of each member (eq. 19), (B, 1) for ``phi`` and ``W`` (B, n_basis).
 
-    One matrix product for a single member (2.7 µs here, against 4.2 µs for ``vecdot``).
+    One matrix product for a single member (2.65 µs against 3.97 µs for ``vecdot``: ``bench_overheads.py``).
     """
     if phi.shape[0] == 1:
         return torch.mm(phi, W.t())

@@ -62,8 +62,9 @@ _CRC_TABLE = _crc_table()
 _FILE_NUMBER = itertools.count()
 
 
-#: bytes from which a record's CRC goes through TensorBoard's own function: one numpy step per byte
-#: position costs ~3 us, TensorBoard ~0.25 us a byte of one record (an image: 0.6 s against 15 ms)
+#: bytes from which a record's CRC goes through TensorBoard's own function: the numpy one costs a
+#: step (~10 us) per byte position, TensorBoard's ~0.25 us a byte (``bench_overheads.py``, ``crc``: a
+#: 60 kB image 626 ms against 15 ms; 4500 scalar records of 300 bytes 11 ms against 297 ms)
 LONG_RECORD = 4096
 
 
