@@ -27,7 +27,8 @@ from nnaug.update_laws import SigmaModification
 
 
 def per_call(fn, calls: int) -> float:
-    """µs a call of ``fn()``, the best of three rounds after a warm-up."""
+    """µs a call of ``fn()``, the best of three rounds (of at least one call) after a warm-up."""
+    calls = max(calls, 1)
     for _ in range(20):
         fn()
     best = float("inf")

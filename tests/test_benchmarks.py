@@ -25,3 +25,19 @@ def test_gpu_check_runs_through_on_the_cpu():
         assert LOOP_FIELDS <= d.keys(), LOOP_FIELDS - d.keys()
         assert d["steps"] == 50 and d["device"] == "cpu" and d["status_ok"] == d["batch"]
         assert d["wall_s"] > 0 and d["config_steps_per_s"] > 0 and d["peak_rss_mb"] > 0
+
+
+def test_overheads_run_through_with_every_figure_the_readme_cites():
+    """bench_overheads.py prints its four kinds of line, each with a positive figure for every form
+    it compares (the README and docstrings cite them)."""
+    out = subprocess.run([sys.executable, str(BENCHMARKS / "bench_overheads.py"), "--calls", "400"],
+                         capture_output=True, text=True, check=True, timeout=300).stdout
+    lines = {}
+    for line in out.splitlines():
+        d = json.loads(line)
+        lines.setdefault(d["bench"], d)
+    assert set(lines) == {"subnormal", "dispatch", "single_member", "crc"}
+    for choice in ("nu", "add_nu", "rbf_exponent", "sigma_mod_step"):
+        assert lines["single_member"][f"us_{choice}_chosen"] > 0 and lines["single_member"][f"us_{choice}_replaced"] > 0
+    assert all(lines["crc"][f"ms_{n}_{k}"] > 0 for n in ("long", "short") for k in ("numpy", "tensorboard"))
+    assert all(lines["dispatch"][f"us_{k}"] > 0 for k in ("eager", "torchscript", "torch_compile"))
