@@ -5,19 +5,23 @@ An approximator maps the features :math:`\\eta` to :math:`\\nu_{ad}` through ada
 trains it along. Adding one is a subclass plus a YAML file under ``configs/approximator/``.
 """
 
-import abc
-from typing import Final
+
+import copy
+from typing import Annotated, Final
 
 import torch
-from torch import nn
+
+from nnaug.interfaces import Approximator
+from nnaug.rules import FINITE, NONNEGATIVE, PER_MEMBER, POSITIVE, SEED, checked, choice, integer
+
+__all__ = ["Approximator", "GaussianRBF", "SingleHiddenLayer", "output_layer", "MAX_NEURONS"]
+
+#: most neurons of a built-in approximator (memory)
+MAX_NEURONS = 10_000
 
 
-def _centres_generator(seed: int) -> torch.Generator:
+def _generator(seed: int) -> torch.Generator:
     return torch.Generator().manual_seed(int(seed))
-
-
-def _seeds(seed) -> list[int]:
-    return [int(seed)] if isinstance(seed, int) else [int(s) for s in seed]
 
 
 def output_layer(phi: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
@@ -28,39 +32,6 @@ def output_layer(phi: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
     if phi.shape[0] == 1:
         return torch.mm(phi, W.t())
     return torch.linalg.vecdot(phi, W).unsqueeze(1)
-
-
-class Approximator(nn.Module, abc.ABC):
-    r"""The adaptive element :math:`\nu_{ad} = f(\eta;\,\theta)` (eq. 19).
-
-    The parameters :math:`\theta` are state, owned by the loop, changed only by an update law
-    (they are not ``nn.Parameter``). The first is always the output-layer weights :math:`\hat W`
-    (B, n_basis), whose norm the loop records; ``param_names`` names them, one per parameter, for
-    their histograms (``weights/<name>`` in TensorBoard).
-
-    Subclasses set ``n_basis`` and implement :meth:`forward`; ``members`` is the number of batch
-    members with their own fixed structure (e.g. centres), 1 if all share it. To run at full speed
-    ``forward`` must compile with TorchScript (type annotations, no Python containers other than
-    lists); otherwise the loop runs it as plain Python.
-    """
-
-    n_basis: int
-    members: int = 1
-    param_names: tuple[str, ...] = ("W",)
-
-    def init_params(self, batch: int, dtype: torch.dtype, device) -> list[torch.Tensor]:
-        """Initial parameters, each with a leading batch dimension; zero weights by default."""
-        return [torch.zeros(batch, self.n_basis, dtype=dtype, device=device)]
-
-    @abc.abstractmethod
-    def forward(self, eta: torch.Tensor, params: list[torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        r"""``(nu_ad, regressors)`` for features ``eta`` (B, n_eta).
-
-        ``nu_ad`` is (B, 1), a column like every loop signal (:func:`output_layer` gives
-        :math:`\hat W^T\phi`); ``regressors[i]`` has the shape of ``params[i]`` and is the direction
-        :math:`\partial\nu_{ad}/\partial\theta_i` (linearised where the approximator is not linear
-        in its parameters) that the update law filters through :math:`T^{-1}(s)` and trains along.
-        """
 
 
 class GaussianRBF(Approximator):
@@ -76,52 +47,62 @@ class GaussianRBF(Approximator):
         Length of the feature vector.
     n_centers : int
         Number of neurons (paper: 78).
-    width : float or sequence of float
-        :math:`\sigma_k`, the same for every neuron (paper: :math:`\sqrt 5`); one per batch
-        member if a sequence.
+    width : float
+        :math:`\sigma_k`, the same for every neuron (paper: :math:`\sqrt 5`).
     grid_levels : int
         Number of levels on [-1, 1] per normalised coordinate.
     placement : {"random", "grid"}
         ``random``: each centre draws every coordinate at random from the levels (the paper);
         ``grid``: the centres are the first ``n_centers`` points of the full grid in a seeded
         random order, so no two coincide.
-    seed : int or sequence of int
-        Seed of the generator that places the centres; one seed per batch member gives each
-        member its own centres.
+    seed : int
+        Seed of the generator that places the centres.
 
-    The bias coordinate of every centre is 1, so the constant input does not change distances.
+    ``width`` and ``seed`` may differ between batch members. The bias coordinate of every centre is 1, so
+    the constant input does not change distances.
     """
 
     batched: Final[bool]
 
-    def __init__(self, n_eta: int, n_centers: int = 78, width: float = 5**0.5, grid_levels: int = 5,
-                 placement: str = "random", seed=0):
+    @checked
+    def __init__(self, n_eta: int, n_centers: Annotated[int, integer(1, MAX_NEURONS)] = 78,
+                 width: Annotated[float, POSITIVE, PER_MEMBER] = 5**0.5,
+                 grid_levels: Annotated[int, integer(1, 1000)] = 5,
+                 placement: Annotated[str, choice("random", "grid")] = "random",
+                 seed: Annotated[int, SEED, PER_MEMBER] = 0):
         super().__init__()
-        if placement not in ("random", "grid"):
-            raise ValueError(f"approximator.placement={placement!r}: allowed 'random', 'grid'")
-        seeds = _seeds(seed)
-        widths = [float(width)] if isinstance(width, (int, float)) else [float(w) for w in width]
-        S = max(len(seeds), len(widths))
-        if {len(seeds), len(widths)} - {1, S}:
-            raise ValueError(f"approximator: {len(seeds)} seeds and {len(widths)} widths do not match")
         levels = torch.linspace(-1.0, 1.0, int(grid_levels), dtype=torch.float64)
-        centers = torch.stack([levels[self._level_indices(placement, int(n_centers), n_eta, int(grid_levels), s)]
-                               for s in seeds]).expand(S, -1, -1).clone()
-        centers[:, :, 0] = 1.0
-        sigma = torch.tensor(widths, dtype=torch.float64).expand(S).reshape(S, 1, 1)  # (S, 1, 1)
-        self.n_basis, self.members = int(n_centers), S
+        centers = levels[self._level_indices(placement, int(n_centers), n_eta, int(grid_levels), int(seed))]
+        centers[:, 0] = 1.0
+        self._set(centers.unsqueeze(0), torch.tensor([float(width)], dtype=torch.float64))
+        self.width, self.seed = float(width), int(seed)
+
+    def _set(self, centers: torch.Tensor, widths: torch.Tensor) -> None:
+        """Buffers of the basis for centres (S, n_basis, n_eta) and widths (S,), S = 1 or one per member."""
+        S = centers.shape[0]
+        sigma = widths.reshape(S, 1, 1)
+        self.n_basis, self.members = centers.shape[1], S
         self.batched = S > 1
         M = (centers / sigma).transpose(1, 2).contiguous()  # (S, n_eta, n_basis)
         b = -(centers**2).sum(2, keepdim=True).transpose(1, 2) / (2 * sigma)  # (S, 1, n_basis)
-        A2 = (-1.0 / (2 * sigma)).expand(S, n_eta, int(n_centers)).contiguous()  # (S, n_eta, n_basis)
+        A2 = (-1.0 / (2 * sigma)).expand(S, centers.shape[2], centers.shape[1]).contiguous()  # (S, n_eta, n_basis)
         self.register_buffer("centers", centers if self.batched else centers[0])
         self.register_buffer("M", M if self.batched else M[0])
         self.register_buffer("b", b if self.batched else b[0])  # (1, n_basis): no broadcast at B = 1
         self.register_buffer("A2", A2 if self.batched else A2[0])
 
+    @classmethod
+    def stack(cls, members: list["GaussianRBF"]) -> "GaussianRBF":
+        """One network acting as ``members`` (each with its own centres and width), in order."""
+        out = copy.deepcopy(members[0])
+        widths = torch.tensor([m.width for m in members], dtype=torch.float64)
+        out._set(torch.stack([m.centers for m in members]), widths)
+        out.width, out.seed = [m.width for m in members], [m.seed for m in members]
+        return out
+
     @staticmethod
     def _level_indices(placement: str, n: int, n_eta: int, levels: int, seed: int) -> torch.Tensor:
-        gen = _centres_generator(seed)
+        gen = _generator(seed)
         if placement == "random":
             return torch.randint(levels, (n, n_eta), generator=gen)
         free = n_eta - 1  # the bias coordinate is fixed
@@ -176,24 +157,31 @@ class SingleHiddenLayer(Approximator):
     init_scale : float
         :math:`\hat V(0)` is drawn uniformly from ``[-init_scale, init_scale]`` (zero makes every
         hidden neuron the same forever); :math:`\hat W(0) = 0`.
-    seed : int or sequence of int
-        Seed of :math:`\hat V(0)`, one per batch member if a sequence.
+    seed : int
+        Seed of :math:`\hat V(0)`; it may differ between batch members.
     """
 
     param_names = ("W", "V")
 
-    def __init__(self, n_eta: int, n_hidden: int = 10, activation: str = "sigmoid", slope: float = 1.0,
-                 bias_unit: float = 1.0, init_scale: float = 0.5, seed=0):
+    @checked
+    def __init__(self, n_eta: int, n_hidden: Annotated[int, integer(1, MAX_NEURONS)] = 10,
+                 activation: Annotated[str, choice("sigmoid", "tanh")] = "sigmoid",
+                 slope: Annotated[float, POSITIVE] = 1.0, bias_unit: Annotated[float, FINITE] = 1.0,
+                 init_scale: Annotated[float, NONNEGATIVE] = 0.5, seed: Annotated[int, SEED, PER_MEMBER] = 0):
         super().__init__()
-        if activation not in ("sigmoid", "tanh"):
-            raise ValueError(f"approximator.activation={activation!r}: allowed 'sigmoid', 'tanh'")
         self.tanh, self.slope, self.bias_unit = activation == "tanh", float(slope), float(bias_unit)
         self.n_hidden, self.n_basis = int(n_hidden), int(n_hidden) + 1
-        seeds = _seeds(seed)
-        self.members = len(seeds)
-        V0 = [(2 * torch.rand(n_eta, self.n_hidden, generator=_centres_generator(s), dtype=torch.float64) - 1)
-              * float(init_scale) for s in seeds]
-        self.register_buffer("V0", torch.stack(V0))
+        self.seed = int(seed)
+        V0 = (2 * torch.rand(n_eta, self.n_hidden, generator=_generator(seed), dtype=torch.float64) - 1) * init_scale
+        self.register_buffer("V0", V0.unsqueeze(0))
+
+    @classmethod
+    def stack(cls, members: list["SingleHiddenLayer"]) -> "SingleHiddenLayer":
+        """One network acting as ``members`` (each with its own :math:`\\hat V(0)`), in order."""
+        out = copy.deepcopy(members[0])
+        out.register_buffer("V0", torch.cat([m.V0 for m in members]))
+        out.members, out.seed = len(members), [m.seed for m in members]
+        return out
 
     def init_params(self, batch: int, dtype: torch.dtype, device) -> list[torch.Tensor]:
         W = torch.zeros(batch, self.n_basis, dtype=dtype, device=device)

@@ -15,9 +15,14 @@ import numpy as np
 import scipy.linalg as sla
 from torch import nn
 
+from nnaug.interfaces import Plant
 from nnaug.linear import nominal_loop, relative_degree
-from nnaug.plant import TorsionalPendulum
 from nnaug.signals import Constant, Piecewise, SumOfSines
+
+__all__ = ["DesignError", "Check", "Verdict", "check_relative_degree", "check_plant_relative_degree",
+           "check_nominal_loop", "check_error_dynamics", "check_compensator", "check_spr_filter", "error_system",
+           "check_spr_frequency", "kyp", "check_kyp", "check_contraction", "disturbance_frequencies", "exosystem",
+           "check_observability", "design_checks", "table", "report", "enforce"]
 
 #: relative tolerance of the rank (observability) and root (SPR) tests
 TOL = 1e-8
@@ -100,7 +105,8 @@ def _relative_degree(sys: ct.StateSpace) -> int | None:
 def check_relative_degree(model: ct.StateSpace, r: int) -> Verdict:
     r"""Relative degree (6): the model's equals the configured :math:`r` and :math:`D_r = C_m A_m^{r-1} B_m \ne 0`."""
     r_m, D_r = _relative_degree(model), _markov(model, r - 1)
-    return r_m == r and D_r != 0, f"model r = {r_m}, D_r = C_m A_m^{r - 1} B_m = {D_r:.4g}", {"r_model": r_m, "D_r": D_r}
+    detail = f"model r = {r_m}, D_r = C_m A_m^{r - 1} B_m = {D_r:.4g}"
+    return r_m == r and D_r != 0, detail, {"r_model": r_m, "D_r": D_r}
 
 
 def check_plant_relative_degree(plant: ct.StateSpace, r: int) -> Verdict:
@@ -183,7 +189,8 @@ def check_spr_frequency(GT: ct.TransferFunction) -> Verdict:
     proper = len(num) < len(den)
     lim = float(E.coef[-1] / den[0] ** 2) if E.degree() == 2 * n - 2 else (np.inf if E.degree() > 2 * n - 2 else 0.0)
     ok = bool(proper and ct.poles(GT).real.max() < 0 and re0 > 0 and not crossings and math.isfinite(lim) and lim > 0)
-    detail = (f"GT = {_poly(num)} / {_poly(den)}{'' if proper else ' (not strictly proper)'}; Re GT(0) = {re0:.4g}, w^2 Re GT(jw) -> {lim:.4g}, "
+    detail = (f"GT = {_poly(num)} / {_poly(den)}{'' if proper else ' (not strictly proper)'}; "
+              f"Re GT(0) = {re0:.4g}, w^2 Re GT(jw) -> {lim:.4g}, "
               f"Re GT(jw) = 0 at w = {', '.join(f'{w:.4g}' for w in crossings) or 'none'}")
     return ok, detail, {"num": num.tolist(), "den": den.tolist(), "re_at_0": re0, "lim_w2_re": lim,
                         "zero_crossings": crossings}
@@ -265,8 +272,8 @@ def check_kyp(sys: ct.StateSpace) -> Verdict:
 
 def check_contraction(plant: ct.StateSpace, D_r: float, r: int) -> Verdict:
     r"""Contraction condition (14) with the true plant's control effectiveness
-    :math:`\partial h_r/\partial u = C_p A_p^{r-1} B_p`: :math:`\mathrm{sign}\,D_r = \mathrm{sign}\,\partial h_r/\partial u`
-    and :math:`|\partial h_r/\partial u|/2 < |D_r|`.
+    :math:`\partial h_r/\partial u = C_p A_p^{r-1} B_p`:
+    :math:`\mathrm{sign}\,D_r = \mathrm{sign}\,\partial h_r/\partial u` and :math:`|\partial h_r/\partial u|/2 < |D_r|`.
 
     A warning only: the loop feeds :math:`u` to the network one sample late, so it needs no fixed
     point (Assumption 4). The paper's design fails it, 40.46/2 > 13.49.
@@ -330,43 +337,61 @@ def check_observability(plant: ct.StateSpace, frequencies: Sequence[float] | Non
         {"frequencies": list(frequencies), "shared": _pairs(shared), "pbh_margin": float(margin)}
 
 
-def design_checks(plant: TorsionalPendulum, model: ct.StateSpace, controller: ct.StateSpace,
+def _evaluate(verdict: Callable[[], Verdict]) -> Verdict:
+    """A check's verdict; one that cannot be evaluated fails, with the reason."""
+    try:
+        return verdict()
+    except Exception as err:  # noqa: BLE001  a check that cannot be evaluated is reported, not raised
+        return False, f"not evaluated: {type(err).__name__}: {err}".splitlines()[0], {}
+
+
+def _over_plants(verdict: Callable[[ct.StateSpace], Verdict], plants: Sequence[ct.StateSpace]) -> Verdict:
+    """A check of the true plant over every plant of an ensemble: it holds when it holds for each; the
+    numbers are those of the first plant it fails for (or of the first plant)."""
+    results = [_evaluate(lambda p=p: verdict(p)) for p in plants]
+    failing = [r for r in results if r[0] is False]
+    passed, detail, values = failing[0] if failing else results[0]
+    if len(plants) > 1:
+        detail += f" ({len(failing)} of {len(plants)} plants fail)" if failing else f" (each of {len(plants)} plants)"
+        values = {**values, "plants": len(plants), "plants_failing": len(failing)}
+    return passed, detail, values
+
+
+def design_checks(plants: Sequence[Plant], model: ct.StateSpace, controller: ct.StateSpace,
                   compensator: Sequence[ct.StateSpace], spr: ct.StateSpace, disturbance: nn.Module,
                   r: int, error_base: np.ndarray | None = None) -> list[Check]:
     """Every design check of the configured blocks, in order; a check that cannot be evaluated fails.
 
-    ``r`` is the relative degree the design assumes (``checks.r``). ``error_base`` is the known part
-    :math:`D_e(s)` of the error dynamics the compensator was designed for: :math:`s^r` (eq. 13, the
-    default), or the model's :math:`D_m(s)` (:func:`nnaug.design.error_base`).
+    ``plants`` are the distinct true plants of the run (one, or an ensemble): the checks of the true plant
+    hold when they hold for each. ``r`` is the relative degree the design assumes (``checks.r``).
+    ``error_base`` is the known part :math:`D_e(s)` of the error dynamics the compensator was designed for:
+    :math:`s^r` (eq. 13, the default), or the model's :math:`D_m(s)` (:func:`nnaug.design.error_base`).
     """
-    plant_sys = plant.continuous()
+    plant_sys = [p.continuous() for p in plants]
     D_e = np.r_[1.0, np.zeros(r)] if error_base is None else np.asarray(error_base, dtype=float)
     base = "s^r" if error_base is None else "D_m"
+    D_r = _markov(model, r - 1)
+    frequencies = disturbance_frequencies(disturbance)
 
     def err_sys():
         return error_system(compensator, spr, D_e)
 
     table: list[tuple[str, bool, Callable[[], Verdict]]] = [
         (f"relative degree r = {r}, D_r != 0 (6)", True, lambda: check_relative_degree(model, r)),
-        (f"plant relative degree = {r} (Assumption 1)", True, lambda: check_plant_relative_degree(plant_sys, r)),
+        (f"plant relative degree = {r} (Assumption 1)", True,
+         lambda: _over_plants(lambda p: check_plant_relative_degree(p, r), plant_sys)),
         ("nominal loop F Hurwitz (9)", True, lambda: check_nominal_loop(model, controller)),
         (f"error dynamics {base} D_dc + N_dc Hurwitz (16)", True, lambda: check_error_dynamics(compensator, D_e)),
         ("compensator A_dc Hurwitz (25)", True, lambda: check_compensator(compensator)),
         ("T(s) Hurwitz (20)", True, lambda: check_spr_filter(spr)),
         ("G(s)T(s) SPR: frequency domain (16), (20)", True, lambda: check_spr_frequency(ct.tf(err_sys()))),
         ("G(s)T(s) SPR: KYP equations (28)", True, lambda: check_kyp(err_sys())),
-        ("contraction |dh_r/du|/2 < |D_r| (14)", False, lambda: check_contraction(plant_sys, _markov(model, r - 1), r)),
+        ("contraction |dh_r/du|/2 < |D_r| (14)", False,
+         lambda: _over_plants(lambda p: check_contraction(p, D_r, r), plant_sys)),
         ("observability with the disturbance model (32)", True,
-         lambda: check_observability(plant_sys, disturbance_frequencies(disturbance))),
+         lambda: _over_plants(lambda p: check_observability(p, frequencies), plant_sys)),
     ]
-    out = []
-    for name, hard, verdict in table:
-        try:
-            passed, detail, values = verdict()
-        except Exception as err:  # noqa: BLE001  a check that cannot be evaluated is reported, not raised
-            passed, detail, values = False, f"not evaluated: {type(err).__name__}: {err}".splitlines()[0], {}
-        out.append(Check(name, hard, passed, detail, values))
-    return out
+    return [Check(name, hard, *_evaluate(verdict)) for name, hard, verdict in table]
 
 
 def table(checks: Sequence[Check]) -> str:

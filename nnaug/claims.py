@@ -10,6 +10,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from nnaug.metrics import in_unit, lookup, unit
+
+__all__ = ["Experiment", "Claim", "EXPERIMENTS", "CLAIMS", "GROUPS"]
+
 
 @dataclass(frozen=True)
 class Experiment:
@@ -179,59 +183,3 @@ CLAIMS = [
     Claim("fig12", "... and the augmented controller tracks far better (the paper: similar to Fig. 7)",
           ("ratio", "last_8s", "rms_y_ynom"), "<=", 0.2),
 ]
-
-
-def unit(metric: str) -> str:
-    """Unit a metric is reported in: ``deg`` for angles (stored in rad), ``V``, or none."""
-    if metric.startswith(("rms_", "amp_y@")):
-        return "deg"
-    return "V" if metric == "max_abs_u" else ""
-
-
-def in_unit(value: float, metric: str) -> float:
-    """A per-phase metric (SI) in the unit it is reported in."""
-    return math.degrees(value) if unit(metric) == "deg" else value
-
-
-def lookup(result: dict, path: tuple[str, ...]) -> float:
-    """``result[path[0]][path[1]]...`` as a float; NaN where a key is missing or the value is null
-    (metrics.json writes NaN as null)."""
-    value = result
-    for key in path:
-        if not isinstance(value, dict) or key not in value:
-            return float("nan")
-        value = value[key]
-    return float("nan") if value is None else float(value)
-
-
-def fmt(value: float, unit_: str) -> str:
-    """A measured figure for a table or a log line: ``0.166°``, ``×0.08``, ``0.31 V``, ``12.5``."""
-    if not math.isfinite(value):
-        return "n/a"
-    if unit_ == "x":
-        return f"×{value:.3g}"
-    return f"{value:.3g}°" if unit_ == "deg" else f"{value:.3g} {unit_}".rstrip()
-
-
-def key_metrics(result: dict) -> list[tuple[str, str]]:
-    """(phase, metric) pairs that sum a run up: those of the claims on its experiment config that
-    compare it with the linear controller alone, or else rms(y - y_nom) over the scenario's last phase."""
-    config = {e.name: e.config for e in EXPERIMENTS}
-    pairs = [c.path[1:] for c in CLAIMS if config[c.experiment] == result["experiment"] and c.path[0] == "ratio"]
-    if not pairs and result.get("phases"):
-        pairs = [(list(result["phases"])[-1], "rms_y_ynom")]
-    return list(dict.fromkeys(pairs))
-
-
-def summary_line(result: dict) -> str:
-    """One line: status, loop time, final weight norm and the key metrics, with their ratio to the
-    linear controller alone when it was run."""
-    status = result["status"] if result["t_diverged"] is None else f"{result['status']} at t={result['t_diverged']:g}s"
-    w_norm = lookup(result, ("w_norm_final",))
-    parts = [f"{result['experiment']}: status={status} loop={result['loop_wall_s']:.2f}s |W|={w_norm:.3g}"]
-    for phase, metric in key_metrics(result):
-        text = f"{metric}[{phase}]={fmt(in_unit(lookup(result, ('phases', phase, metric)), metric), unit(metric))}"
-        if "ratio" in result:
-            text += f" ({fmt(lookup(result, ('ratio', phase, metric)), 'x')} vs linear alone)"
-        parts.append(text)
-    return " | ".join(parts)

@@ -25,11 +25,28 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Annotated
 
 import control as ct
 import numpy as np
 
 from nnaug.linear import error_compensator, relative_degree, spr_filter
+from nnaug.rules import POSITIVE, Rule, checked, integer, is_list
+
+__all__ = ["SPRResult", "spr_test", "poles_from", "error_base", "split", "filter_polynomial", "CompensatorDesign",
+           "design_compensator", "designed_compensator", "error_polynomials", "compensator_spr_test",
+           "designed_spr_filter", "POLES", "RELATIVE_DEGREE"]
+
+
+def _is_pole(p) -> bool:
+    finite = lambda x: isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x)  # noqa: E731
+    return finite(p) or (is_list(p) and len(p) == 2 and all(map(finite, p)))
+
+
+#: error-dynamics poles in a configuration: a number is a real pole, ``[re, im]`` the pair re +- im j
+POLES = Rule("must be a list of poles, each a finite number or a pair [re, im]",
+             lambda x: is_list(x) and len(x) > 0 and all(_is_pole(p) for p in x))
+RELATIVE_DEGREE = integer(1, 10)
 
 #: relative tolerance below which a root is taken as real
 TOL = 1e-9
@@ -82,11 +99,14 @@ def spr_test(num: Sequence[float], den: Sequence[float]) -> SPRResult:
     num, den = num / den[0], den / den[0]
     rd = len(den) - len(num)
     poles, zeros = np.roots(den), np.roots(num)
-    fail = lambda reason, m=np.nan, w=np.nan, hf=np.nan: SPRResult(False, reason, rd, m, w, hf)
+    def fail(reason, m=np.nan, w=np.nan, hf=np.nan):
+        return SPRResult(False, reason, rd, m, w, hf)
+
     if poles.size and poles.real.max() >= 0:
         return fail(f"not Hurwitz: pole at {poles[np.argmax(poles.real)]:.4g}")
     if rd not in (0, 1):
-        return fail(f"relative degree {rd}: SPR needs 0 or 1" + (" (Re GT(jw) < 0 at high frequency)" if rd > 1 else ""))
+        return fail(f"relative degree {rd}: SPR needs 0 or 1"
+                    + (" (Re GT(jw) < 0 at high frequency)" if rd > 1 else ""))
     if num[0] <= 0:
         return fail(f"high-frequency gain {num[0]:.4g} <= 0")
     hf = num[0] if rd == 0 else num[0] * den[1] - (num[1] if len(num) > 1 else 0.0)
@@ -229,7 +249,8 @@ def design_compensator(poles: Sequence[float | Sequence[float]], r: int, k: floa
     p = poles_from(poles)
     n_dc = len(p) - r
     if n_dc < r - 1:
-        raise ValueError(f"{len(p)} poles for r = {r}: need r + n_dc with n_dc >= r - 1 = {r - 1} (a proper compensator)")
+        raise ValueError(f"{len(p)} poles for r = {r}: need r + n_dc with n_dc >= r - 1 = {r - 1} "
+                         "(a proper compensator)")
     if p.real.max() >= 0:
         raise ValueError(f"error-dynamics poles {_text(p)}: not all in the open left half-plane")
     if not k > 0:
@@ -239,8 +260,8 @@ def design_compensator(poles: Sequence[float | Sequence[float]], r: int, k: floa
     roots_dc = np.roots(D_dc)
     if roots_dc.size and roots_dc.real.max() >= 0:
         base = "D_m(s)" if model is not None else f"s^{r}"
-        raise ValueError(f"D_dc(s) = quotient of P(s) by {base} has roots {_text(roots_dc)}: not Hurwitz (A_dc in (25)); "
-                         "choose other error-dynamics poles")
+        raise ValueError(f"D_dc(s) = quotient of P(s) by {base} has roots {_text(roots_dc)}: not Hurwitz "
+                         "(A_dc in (25)); choose other error-dynamics poles")
     T = filter_polynomial(P, r)
     N_ad = np.polydiv(np.polyder(P), T)[0]  # exact up to rounding: T's roots are roots of P'
     design = CompensatorDesign(r, P, D_dc, N_dc, k * N_ad / N_ad[0], T)
@@ -248,9 +269,23 @@ def design_compensator(poles: Sequence[float | Sequence[float]], r: int, k: floa
     return design
 
 
-def designed_compensator(poles: Sequence[float | Sequence[float]], r: int, k: float = 40.0,
+@checked
+def designed_compensator(poles: Annotated[Sequence[float | Sequence[float]], POLES],
+                         r: Annotated[int, RELATIVE_DEGREE], k: Annotated[float, POSITIVE] = 40.0,
                          model: ct.StateSpace | None = None) -> list[ct.StateSpace]:
-    """The error compensator of :func:`design_compensator` (a Hydra target)."""
+    """The error compensator of :func:`design_compensator` (a Hydra target).
+
+    Parameters
+    ----------
+    poles : list of float or [re, im]
+        The error-dynamics poles: a number is a real pole, ``[re, im]`` the pair re ± im j.
+    r : int
+        Relative degree of the model.
+    k : float
+        High-frequency gain of :math:`\tilde y_{ad}/\tilde y` (40 in eq. 58).
+    model : control.StateSpace or None
+        None: error dynamics :math:`s^r D_{dc} + N_{dc}` (eq. 16); the model: :math:`D_m D_{dc} + N_{dc}`.
+    """
     return design_compensator(poles, r, k, model).compensator()
 
 
@@ -293,8 +328,19 @@ def compensator_spr_test(compensator: Sequence[ct.StateSpace], spr: ct.StateSpac
     return spr_test(np.polymul(N_ad, T), P * c[0])
 
 
-def designed_spr_filter(compensator: Sequence[ct.StateSpace], r: int,
+@checked
+def designed_spr_filter(compensator: Sequence[ct.StateSpace], r: Annotated[int, RELATIVE_DEGREE],
                         model: ct.StateSpace | None = None) -> ct.StateSpace:
-    r"""The filter :math:`T^{-1}(s)` that :func:`design_compensator` pairs with ``compensator`` (a Hydra
-    target): :math:`T` by :func:`filter_polynomial` from the compensator's :math:`P(s)`."""
+    r"""The filter :math:`T^{-1}(s)` paired with a designed compensator (a Hydra target): :math:`T` by
+    :func:`filter_polynomial` from the compensator's :math:`P(s)`.
+
+    Parameters
+    ----------
+    compensator : list of control.StateSpace
+        The compensator (the configured ``compensator``).
+    r : int
+        Relative degree of the model.
+    model : control.StateSpace or None
+        The compensator's error base (None: :math:`s^r`).
+    """
     return spr_filter(filter_polynomial(error_polynomials(compensator, r, model)[0], r))

@@ -4,12 +4,20 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Annotated
 
 import torch
-from torch import nn
+
+from nnaug.interfaces import Features
+from nnaug.rules import BOOLEAN, POSITIVE, checked, integer, list_of, refuse
+
+__all__ = ["DelayedIO", "DelayLine", "MAX_WINDOW"]
+
+#: most delayed samples of each signal in eta
+MAX_WINDOW = 1000
 
 
-class DelayedIO(nn.Module):
+class DelayedIO(Features):
     r"""Build :math:`\eta = [1,\; x_m^T,\; \bar u_d^T,\; \bar y_d^T]^T`, each entry divided by an
     estimate of its maximum (eq. 18).
 
@@ -18,9 +26,7 @@ class DelayedIO(nn.Module):
         \bar y_d = [y(t),\, y(t-d),\, \dots]
 
     :math:`u` enters one sample :math:`\delta t` late, as in the paper, so that no fixed-point
-    iteration is needed. The features are read from the loop's history of per-step signals: a
-    window of rows ``(n_rows, B, width)`` in which column ``columns[name]`` holds signal ``name``
-    and the last row is the present step.
+    iteration is needed.
 
     Parameters
     ----------
@@ -36,29 +42,24 @@ class DelayedIO(nn.Module):
         Lead with the constant 1.
     """
 
+    @checked
     def __init__(
         self,
-        n_u: int = 3,
-        n_y: int = 6,
-        delay: float = 0.1,
-        scale_x_m: Sequence[float] = (0.5, 3.0),
-        scale_u: float = 1.0,
-        scale_y: float = 0.5,
-        bias: bool = True,
+        n_u: Annotated[int, integer(0, MAX_WINDOW)] = 3,
+        n_y: Annotated[int, integer(0, MAX_WINDOW)] = 6,
+        delay: Annotated[float, POSITIVE] = 0.1,
+        scale_x_m: Annotated[Sequence[float], list_of(POSITIVE)] = (0.5, 3.0),
+        scale_u: Annotated[float, POSITIVE] = 1.0,
+        scale_y: Annotated[float, POSITIVE] = 0.5,
+        bias: Annotated[bool, BOOLEAN] = True,
     ):
         super().__init__()
         self.n_u, self.n_y, self.delay = int(n_u), int(n_y), float(delay)
         self.scale_x_m = [float(s) for s in scale_x_m]
         self.scale_u, self.scale_y, self.bias = float(scale_u), float(scale_y), bool(bias)
-
-    @property
-    def n_eta(self) -> int:
-        return int(self.bias) + len(self.scale_x_m) + self.n_u + self.n_y
-
-    @property
-    def signals(self) -> list[str]:
-        """The loop signals eta is made of, in the order the loop must hand them over."""
-        return (["one"] if self.bias else []) + [f"x_m[{i}]" for i in range(len(self.scale_x_m))] + ["u_prev", "y"]
+        if not (self.bias or self.scale_x_m or self.n_u or self.n_y):
+            raise refuse("features.n_y", n_y, "must leave eta at least one entry (features.n_u, features.bias and "
+                                              "features.scale_x_m give none)")
 
     def entries(self, dt: float) -> list[tuple[str, int, float]]:
         """``(signal, lag in steps, scale)`` of each entry of eta, in order.
@@ -67,20 +68,19 @@ class DelayedIO(nn.Module):
         """
         d = round(self.delay / dt)
         if d < 1 or not math.isclose(d * dt, self.delay, rel_tol=1e-9, abs_tol=1e-12):
-            raise ValueError(f"features.delay={self.delay}: must be a positive multiple of sim.dt={dt}")
+            raise refuse("features.delay", self.delay, f"must be a positive multiple of sim.dt={dt:g}")
         out = [("one", 0, 1.0)] if self.bias else []
         out += [(f"x_m[{i}]", 0, s) for i, s in enumerate(self.scale_x_m)]
         out += [("u_prev", i * d, self.scale_u) for i in range(self.n_u)]
         out += [("y", i * d, self.scale_y) for i in range(self.n_y)]
         return out
 
-    def delay_line(self, dt: float, batch: int, dtype, device) -> DelayLine:
-        """A delay line that holds the history eta needs, for one run."""
-        return DelayLine(self.entries(dt), self.signals, batch, dtype, device)
-
 
 class DelayLine:
-    r"""The recent samples of the feature signals, kept so that eta is one matrix product.
+    r"""The recent samples of the signals of :math:`\eta`, kept so that :math:`\eta` is one matrix product.
+
+    ``entries`` are those of :meth:`nnaug.interfaces.Features.entries`, ``signals`` the signals they read,
+    in the order a sample of them is pushed.
 
     A window of lags that are multiples of ``d`` steps is stored as ``G`` (B, d, n_slots·w): the
     sample of step ``k`` goes to row ``k mod d``, slot ``(k // d) mod n_slots``. Row ``k mod d``

@@ -5,18 +5,35 @@ Every block here is continuous-time; :func:`discretise` samples it exactly (ZOH)
 
 
 from collections.abc import Sequence
-from typing import Final
+from typing import Annotated, Final
 
 import control as ct
 import numpy as np
 import torch
 from torch import nn
 
+from nnaug.rules import NONNEGATIVE, NONZERO, POLYNOMIAL, POSITIVE, Rule, checked, refuse
 
-def plant_model(K_n: float = 13.49, c: float = 0.1786) -> ct.StateSpace:
+__all__ = ["plant_model", "middle_disk_model", "relative_degree", "lead_controller", "integral_controller",
+           "lqg_controller", "error_compensator", "spr_filter", "nominal_loop", "discretise", "ColumnFilter"]
+
+#: T(s) of the SPR filter: strictly proper T^-1
+FILTER_POLYNOMIAL = Rule(POLYNOMIAL.allowed.replace("a list of", "a list of 2 or more"),
+                         lambda x: POLYNOMIAL.test(x) and len(x) >= 2)
+
+
+@checked
+def plant_model(K_n: Annotated[float, NONZERO] = 13.49, c: Annotated[float, NONNEGATIVE] = 0.1786) -> ct.StateSpace:
     r"""Plant model (55), :math:`y_m/u = K_n/(s(s+c))`, in the state :math:`x_m = [y_m, \dot y_m]`.
 
     Outputs ``y_m`` and the model state ``x_m[0]``, ``x_m[1]`` (an input of the approximator).
+
+    Parameters
+    ----------
+    K_n : float
+        Model gain (rad/(V s^2)); 13.49 for the ECP Model 205, the low-frequency gain of (54).
+    c : float
+        Model pole (1/s), the damping per inertia of the disks.
     """
     A = [[0.0, 1.0], [0.0, -c]]
     B = [[0.0], [K_n]]
@@ -24,7 +41,10 @@ def plant_model(K_n: float = 13.49, c: float = 0.1786) -> ct.StateSpace:
     return ct.ss(A, B, C, 0, inputs=["u_m"], outputs=["y_m", "x_m[0]", "x_m[1]"], name="model")
 
 
-def middle_disk_model(J: float = 0.010381, K: float = 2.6574, B: float = 0.0018540, K_vt: float = 0.42) -> ct.StateSpace:
+@checked
+def middle_disk_model(J: Annotated[float, POSITIVE] = 0.010381, K: Annotated[float, POSITIVE] = 2.6574,
+                      B: Annotated[float, NONNEGATIVE] = 0.0018540,
+                      K_vt: Annotated[float, NONZERO] = 0.42) -> ct.StateSpace:
     r"""Plant model of the middle disk (Fig. 12): the chain (53) with the shaft between disks 1 and 2 rigid.
 
     Disks 1 and 2 move as one body :math:`\theta_2` (inertia :math:`2J`, damping :math:`2B`), joined
@@ -42,6 +62,17 @@ def middle_disk_model(J: float = 0.010381, K: float = 2.6574, B: float = 0.00185
     Relative degree 4 with :math:`D_r = K K_{vt}/(2J^2)`; the low-frequency part is the collocated
     model (55), :math:`K_n = K_{vt}/(3J)`, :math:`c = B/J`. Every rest state is :math:`[y, 0, 0, 0]`.
     Outputs ``y_m`` and ``x_m[0]`` … ``x_m[3]``, input ``u_m``.
+
+    Parameters
+    ----------
+    J : float
+        Inertia of each disk as the model assumes it (kg·m²).
+    K : float
+        Shaft stiffness (N·m/rad).
+    B : float
+        Viscous damping of each disk (N·m·s/rad).
+    K_vt : float
+        Control voltage to torque (N·m/V).
     """
     c, w2 = B / J, 1.5 * K / J
     A = [[0.0, 1.0, 0.0, 0.0], [0.0, -c, K / (2 * J), 0.0], [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, -w2, -c]]
@@ -66,12 +97,27 @@ def relative_degree(sys: ct.StateSpace) -> tuple[int, float]:
     raise ValueError("the plant model has no relative degree: C A^k B = 0 for every k")
 
 
-def lead_controller(K1: float = 0.67, a1: float = 4.8, b1: float = 0.1786) -> ct.StateSpace:
-    r"""Lead compensator (57), :math:`u_{lc} = K_1 (s+b_1)/(s+a_1)\,e`."""
+@checked
+def lead_controller(K1: Annotated[float, NONNEGATIVE] = 0.67, a1: Annotated[float, POSITIVE] = 4.8,
+                    b1: Annotated[float, NONNEGATIVE] = 0.1786) -> ct.StateSpace:
+    r"""Lead compensator (57), :math:`u_{lc} = K_1 (s+b_1)/(s+a_1)\,e`.
+
+    Parameters
+    ----------
+    K1 : float
+        Gain (V/rad).
+    a1 : float
+        Pole (1/s).
+    b1 : float
+        Zero (1/s); :math:`b_1 = c` cancels the model pole.
+    """
     return ct.tf2ss(ct.tf([K1, K1 * b1], [1.0, a1]), inputs=["e"], outputs=["u_lc"], name="lead")
 
 
-def integral_controller(K1: float = 6.6282, a1: float = 41.635, b1: float = 0.1786, K_i: float = 1.5) -> ct.StateSpace:
+@checked
+def integral_controller(K1: Annotated[float, NONNEGATIVE] = 6.6282, a1: Annotated[float, POSITIVE] = 41.635,
+                        b1: Annotated[float, NONNEGATIVE] = 0.1786,
+                        K_i: Annotated[float, NONNEGATIVE] = 1.5) -> ct.StateSpace:
     r"""Lead/lag compensator with integral action (the Fig. 6 comparison).
 
     .. math::
@@ -84,13 +130,26 @@ def integral_controller(K1: float = 6.6282, a1: float = 41.635, b1: float = 0.17
     fix :math:`a_1 = \omega_c/\tan(\arctan(\omega_c/K_i) - \mathrm{PM})` and
     :math:`K_1 = \omega_c^2 |j\omega_c + a_1| / (K_n |j\omega_c + K_i|)`; the defaults are
     :math:`\omega_c = 2.5` rad/s, PM = 55.6° at :math:`K_i = 1.5` (the paper's figures).
+
+    Parameters
+    ----------
+    K1 : float
+        Gain (V/rad).
+    a1 : float
+        Lead pole (1/s).
+    b1 : float
+        Lead zero (1/s).
+    K_i : float
+        Integral gain, the PI zero (1/s).
     """
     return ct.tf2ss(ct.tf([K1, K1 * (b1 + K_i), K1 * b1 * K_i], [1.0, a1, 0.0]), inputs=["e"], outputs=["u_lc"],
                     name="integral")
 
 
-def lqg_controller(model: ct.StateSpace, q_y: float = 30.0, q_dy: float = 30.0, rho: float = 1.0, w: float = 1.0,
-                   v: float = 1.0) -> ct.StateSpace:
+@checked
+def lqg_controller(model: ct.StateSpace, q_y: Annotated[float, NONNEGATIVE] = 30.0,
+                   q_dy: Annotated[float, NONNEGATIVE] = 30.0, rho: Annotated[float, POSITIVE] = 1.0,
+                   w: Annotated[float, NONNEGATIVE] = 1.0, v: Annotated[float, POSITIVE] = 1.0) -> ct.StateSpace:
     r"""LQG controller (7) designed on the plant model (python-control ``lqr`` and ``lqe``).
 
     The regulator gain :math:`K` minimises :math:`\int q_y y_m^2 + q_{\dot y}\dot y_m^2 + \rho u^2\,dt`
@@ -106,6 +165,21 @@ def lqg_controller(model: ct.StateSpace, q_y: float = 30.0, q_dy: float = 30.0, 
     shifted state :math:`x_m - x_{eq} y_c` (:math:`A_m x_{eq} = 0`, :math:`C_m x_{eq} = 1`, reached with
     :math:`u = 0`) obeys the same dynamics with output :math:`-e`, and the LQG regulator of it drives
     :math:`e \to 0`: piecewise-constant commands are tracked without steady-state error.
+
+    Parameters
+    ----------
+    model : control.StateSpace
+        The plant model it is designed on (the configured ``model``).
+    q_y : float
+        LQR weight on :math:`y_m^2`.
+    q_dy : float
+        LQR weight on :math:`\dot y_m^2`.
+    rho : float
+        LQR weight on :math:`u^2`.
+    w : float
+        Kalman filter: intensity of the process noise entering with the control.
+    v : float
+        Kalman filter: intensity of the measurement noise.
     """
     A, B, C = model.A, model.B, model.C[:1]
     CA = C @ A
@@ -114,25 +188,47 @@ def lqg_controller(model: ct.StateSpace, q_y: float = 30.0, q_dy: float = 30.0, 
     return ct.ss(A - B @ K - L @ C, -L, -K, 0, inputs=["e"], outputs=["u_lc"], name="lqg")
 
 
+@checked
 def error_compensator(
-    num_dc: Sequence[float] = (427.0, 427.0 * 3.44),
-    num_ad: Sequence[float] = (40.0, 200.0),
-    den: Sequence[float] = (1.0, 42.6),
+    num_dc: Annotated[Sequence[float], POLYNOMIAL] = (427.0, 427.0 * 3.44),
+    num_ad: Annotated[Sequence[float], POLYNOMIAL] = (40.0, 200.0),
+    den: Annotated[Sequence[float], POLYNOMIAL] = (1.0, 42.6),
 ) -> list[ct.StateSpace]:
-    r"""Error compensator (15)/(58): :math:`\nu_{dc} = N_{dc}/D_{dc}\,\tilde y`, :math:`\tilde y_{ad} = N_{ad}/D_{dc}\,\tilde y`.
+    r"""Error compensator (15)/(58): :math:`\nu_{dc} = N_{dc}/D_{dc}\,\tilde y`,
+    :math:`\tilde y_{ad} = N_{ad}/D_{dc}\,\tilde y`.
 
     Returned as two SISO realisations sharing the input ``ytilde`` (outputs ``nu_dc`` and
     ``y_ad``); python-control realises a single-input, two-output transfer function only with
-    slycot.
+    slycot. Each numerator has at most as many coefficients as ``den`` (proper).
+
+    Parameters
+    ----------
+    num_dc : list of float
+        :math:`N_{dc}(s)`, coefficients highest power first.
+    num_ad : list of float
+        :math:`N_{ad}(s)`.
+    den : list of float
+        :math:`D_{dc}(s)`.
     """
+    for key, num in (("num_dc", num_dc), ("num_ad", num_ad)):
+        if len(num) > len(den):
+            raise refuse(f"compensator.{key}", list(num), f"must have at most {len(den)} coefficients, as "
+                                                            "compensator.den (proper)")
     return [
         ct.tf2ss(ct.tf(list(num_dc), list(den)), inputs=["ytilde"], outputs=["nu_dc"], name="comp_dc"),
         ct.tf2ss(ct.tf(list(num_ad), list(den)), inputs=["ytilde"], outputs=["y_ad"], name="comp_ad"),
     ]
 
 
-def spr_filter(T: Sequence[float] = (1.0, 1.0)) -> ct.StateSpace:
-    r"""SPR filter (29), :math:`\phi_f = T^{-1}(s)\,\phi`, for a Hurwitz polynomial ``T``."""
+@checked
+def spr_filter(T: Annotated[Sequence[float], FILTER_POLYNOMIAL] = (1.0, 1.0)) -> ct.StateSpace:
+    r"""SPR filter (29), :math:`\phi_f = T^{-1}(s)\,\phi`, for a Hurwitz polynomial ``T``.
+
+    Parameters
+    ----------
+    T : list of float
+        :math:`T(s)`, coefficients highest power first, of degree 1 or more.
+    """
     return ct.tf2ss(ct.tf([1.0], list(T)), inputs=["phi"], outputs=["phi_f"], name="spr")
 
 

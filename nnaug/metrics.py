@@ -2,7 +2,20 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+__all__ = ["METRICS", "metric_names", "phase_mask", "rms", "amplitude_at", "run_metrics", "ratios", "batch_status",
+           "rank", "unit", "in_unit", "lookup", "fmt"]
+
+#: the per-phase metrics besides the amplitudes ``amp_y@<w>`` at ``metrics.frequencies``
+METRICS = ("rms_y_ynom", "rms_y_yc", "rms_ytilde", "max_abs_u")
+
+
+def metric_names(frequencies) -> list[str]:
+    """Every per-phase metric of a run with these ``frequencies`` (rad/s)."""
+    return [*METRICS, *(f"amp_y@{w:g}" for w in frequencies)]
 
 
 def phase_mask(t: np.ndarray, intervals) -> np.ndarray:
@@ -59,3 +72,52 @@ def ratios(adaptive: dict, baseline: dict) -> dict:
     """Each per-phase metric of the augmented run divided by the linear controller's alone."""
     return {ph: {k: (v / baseline[ph][k] if baseline[ph][k] else float("nan")) for k, v in d.items()}
             for ph, d in adaptive.items()}
+
+
+def batch_status(statuses: list[str]) -> str:
+    """The status of a batch from its members': ``ok`` when every member's is, ``diverged`` when every
+    member diverged, ``partly_diverged`` when some did, ``interrupted`` when the run was stopped."""
+    if "interrupted" in statuses:
+        return "interrupted"
+    diverged = statuses.count("diverged")
+    return "ok" if not diverged else "diverged" if diverged == len(statuses) else "partly_diverged"
+
+
+def rank(members: list[dict], metric: str, phase: str, n: int) -> list[dict]:
+    """The ``n`` best members that ran to the end by ``phases[phase][metric]`` (smaller is better)."""
+    ok = [m for m in members if m["status"] == "ok" and np.isfinite(m["phases"][phase][metric])]
+    ranked = sorted(ok, key=lambda m: m["phases"][phase][metric])
+    return [{"member": m["member"], "values": m["values"], f"{phase}.{metric}": m["phases"][phase][metric]}
+            for m in ranked[:n]]
+
+
+def unit(metric: str) -> str:
+    """Unit a metric is reported in: ``deg`` for angles (stored in rad), ``V``, or none."""
+    if metric.startswith(("rms_", "amp_y@")):
+        return "deg"
+    return "V" if metric == "max_abs_u" else ""
+
+
+def in_unit(value: float, metric: str) -> float:
+    """A per-phase metric (SI) in the unit it is reported in."""
+    return math.degrees(value) if unit(metric) == "deg" else value
+
+
+def lookup(result: dict, path: tuple[str, ...]) -> float:
+    """``result[path[0]][path[1]]...`` as a float; NaN where a key is missing or the value is null
+    (metrics.json writes NaN as null)."""
+    value = result
+    for key in path:
+        if not isinstance(value, dict) or key not in value:
+            return float("nan")
+        value = value[key]
+    return float("nan") if value is None else float(value)
+
+
+def fmt(value: float, unit_: str) -> str:
+    """A measured figure for a table or a log line: ``0.166°``, ``×0.08``, ``0.31 V``, ``12.5``."""
+    if not math.isfinite(value):
+        return "n/a"
+    if unit_ == "x":
+        return f"×{value:.3g}"
+    return f"{value:.3g}°" if unit_ == "deg" else f"{value:.3g} {unit_}".rstrip()

@@ -1,13 +1,17 @@
 """Three-disk torsional pendulum (ECP Model 205), eq. (53), with stiction on the driven disk."""
 
 
-from collections.abc import Sequence
+from typing import Annotated, Final
 
 import control as ct
 import numpy as np
 import torch
-from torch import nn
 from torch.nn import functional as F
+
+from nnaug.interfaces import FrictionLaw, Plant
+from nnaug.rules import FINITE, NONNEGATIVE, NONZERO, PER_MEMBER, POSITIVE, checked, choice, each, refuse
+
+__all__ = ["TorsionalPendulum", "CoulombStiction", "residual_velocity", "INTEGRATORS"]
 
 INTEGRATORS = ("rk4", "zoh")
 
@@ -32,15 +36,40 @@ def residual_velocity(v: torch.Tensor, v_c: float, v_s: float, out: torch.Tensor
     return torch.hardshrink(F.softshrink(v, v_c), v_s - v_c, out=out)
 
 
-def residual_velocity_batched(v: torch.Tensor, v_c: torch.Tensor, v_s: torch.Tensor,
-                              out: torch.Tensor | None = None) -> torch.Tensor:
-    """:func:`residual_velocity` with per-member levels ``v_c``, ``v_s`` (B, 1)."""
-    if out is None:
-        return torch.where(v.abs() > v_s, v - v_c * torch.sign(v), torch.zeros_like(v))
-    return torch.where(v.abs() > v_s, v - v_c * torch.sign(v), torch.zeros_like(v), out=out)
+class CoulombStiction(FrictionLaw):
+    """:func:`residual_velocity` on plant state ``state`` with velocity levels ``v_c``, ``v_s``: one
+    value for every member, or a column (B, 1) of per-member levels."""
+
+    batched: Final[bool]
+    v_c: Final[float]
+    v_s: Final[float]
+
+    def __init__(self, state: int, v_c, v_s):
+        super().__init__()
+        self.state = int(state)
+        v_c, v_s = (torch.as_tensor(v, dtype=torch.float64).reshape(-1, 1) for v in (v_c, v_s))
+        self.batched = v_c.shape[0] > 1
+        self.v_c, self.v_s = float(v_c[0, 0]), float(v_s[0, 0])
+        self.register_buffer("v_c_t", v_c)
+        self.register_buffer("v_s_t", v_s)
+
+    def forward(self, v: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+        if self.batched:
+            return torch.where(v.abs() > self.v_s_t, v - self.v_c_t * torch.sign(v), torch.zeros_like(v), out=out)
+        return residual_velocity(v, self.v_c, self.v_s, out=out)
+
+    @classmethod
+    def stack(cls, laws: list["CoulombStiction | None"]) -> "CoulombStiction":
+        """One law with the levels of ``laws``, one per member; ``None`` (no friction) is zero levels."""
+        states = {law.state for law in laws if law is not None}
+        if len(states) != 1:
+            raise ValueError("CoulombStiction: the members' laws act on different states")
+        zero = torch.zeros(1, 1, dtype=torch.float64)
+        return cls(states.pop(), torch.cat([zero if law is None else law.v_c_t for law in laws]),
+                   torch.cat([zero if law is None else law.v_s_t for law in laws]))
 
 
-class TorsionalPendulum(nn.Module):
+class TorsionalPendulum(Plant):
     r"""Plant (53): a chain disk 1 –K– disk 2 –K– disk 3.
 
     .. math::
@@ -50,63 +79,65 @@ class TorsionalPendulum(nn.Module):
 
     State :math:`x = [\theta_1, \theta_2, \theta_3, \dot\theta_1, \dot\theta_2, \dot\theta_3]`,
     inputs ``delta`` (V), ``V_d`` (V) and the friction torque ``f`` on disk 3 (N·m), output the angle
-    of disk ``output_disk`` (rad). Friction follows :func:`residual_velocity`, evaluated once a
-    step and held, so one step of the plant is a fixed linear map plus the friction column.
+    of disk ``output_disk`` (rad). Friction follows :func:`residual_velocity` once a step.
 
     Parameters
     ----------
-    J : float or sequence of 3 floats
+    J : float or list of 3 floats
         Disk inertias (kg·m²); a scalar means three equal disks.
-    K, B : float
-        Shaft stiffness (N·m/rad) and viscous damping of each disk (N·m·s/rad).
-    K_vt, K_d : float
-        Control and disturbance gains (N·m/V).
-    coulomb, stiction : float or sequence of float
-        Sliding and static friction levels on disk 3 (N·m), ``stiction >= coulomb``; one value
-        per batch member if sequences.
+    K : float
+        Shaft stiffness (N·m/rad).
+    B : float
+        Viscous damping of each disk (N·m·s/rad).
+    K_vt : float
+        Control voltage to torque on disk 3 (N·m/V).
+    K_d : float
+        Disturbance voltage to torque on disk 1 (N·m/V).
+    coulomb : float
+        Sliding friction on disk 3 (N·m).
+    stiction : float
+        Static friction on disk 3 (N·m), ``stiction >= coulomb``; 0: no friction.
     output_disk : int
         Regulated output: 3 (collocated) or 2 (middle disk).
     integrator : {"rk4", "zoh"}
         Fixed-step integrator of one sample with the inputs held: classical RK4, or the exact
         matrix exponential.
+
+    Every parameter but ``output_disk`` and ``integrator`` may differ between batch members (an ensemble
+    of plants).
     """
-
-    def __init__(
-        self,
-        J: float | Sequence[float] = 0.010381,
-        K: float = 2.6574,
-        B: float = 0.0018540,
-        K_vt: float = 0.42,
-        K_d: float = 0.05,
-        coulomb: float | Sequence[float] = 0.006,
-        stiction: float | Sequence[float] = 0.008,
-        output_disk: int = 3,
-        integrator: str = "rk4",
-    ):
-        super().__init__()
-        J = [float(J)] * 3 if np.isscalar(J) else [float(j) for j in J]
-        self.J, self.K, self.B = J, float(K), float(B)
-        self.K_vt, self.K_d = float(K_vt), float(K_d)
-        self.coulomb, self.stiction = np.broadcast_arrays(np.asarray(coulomb, float), np.asarray(stiction, float))
-        if self.coulomb.ndim > 1 or not (0.0 <= self.coulomb).all() or not (self.coulomb <= self.stiction).all():
-            raise ValueError(f"plant.stiction={stiction}, plant.coulomb={coulomb}: need 0 <= coulomb <= stiction")
-        self.output_disk = int(output_disk)
-        self.integrator = integrator
-
-    @property
-    def has_friction(self) -> bool:
-        return bool((self.stiction > 0.0).any())  # stiction >= coulomb >= 0
-
-    @property
-    def members(self) -> int:
-        """Batch members with their own friction levels (1: all share them)."""
-        return self.coulomb.size
 
     #: index of disk 3's velocity in the state, where friction acts
     omega_index = 5
 
+    @checked
+    def __init__(
+        self,
+        J: Annotated[float, each(POSITIVE, 3), PER_MEMBER] = 0.010381,
+        K: Annotated[float, POSITIVE, PER_MEMBER] = 2.6574,
+        B: Annotated[float, NONNEGATIVE, PER_MEMBER] = 0.0018540,
+        K_vt: Annotated[float, NONZERO, PER_MEMBER] = 0.42,
+        K_d: Annotated[float, FINITE, PER_MEMBER] = 0.05,
+        coulomb: Annotated[float, NONNEGATIVE, PER_MEMBER] = 0.006,
+        stiction: Annotated[float, NONNEGATIVE, PER_MEMBER] = 0.008,
+        output_disk: Annotated[int, choice(1, 2, 3)] = 3,
+        integrator: Annotated[str, choice(*INTEGRATORS)] = "rk4",
+    ):
+        super().__init__()
+        self.J = [float(J)] * 3 if np.isscalar(J) else [float(j) for j in J]
+        self.K, self.B, self.K_vt, self.K_d = float(K), float(B), float(K_vt), float(K_d)
+        self.coulomb, self.stiction = float(coulomb), float(stiction)
+        if self.stiction < self.coulomb:
+            raise refuse("plant.stiction", stiction, f"must be >= plant.coulomb={coulomb:g} "
+                                                     "(static >= sliding friction)")
+        self.output_disk, self.integrator = int(output_disk), integrator
+
+    @property
+    def has_friction(self) -> bool:
+        return self.stiction > 0.0
+
     def continuous(self) -> ct.StateSpace:
-        """Continuous-time linear part of (53) as a python-control system (``f`` as an input)."""
+        """Continuous-time linear part of (53), the friction torque ``f`` an input."""
         J1, J2, J3 = self.J
         K, B = self.K, self.B
         stiffness = K * np.array([[1.0, -1.0, 0.0], [-1.0, 2.0, -1.0], [0.0, -1.0, 1.0]])
@@ -130,8 +161,6 @@ class TorsionalPendulum(nn.Module):
         sysc = self.continuous()
         if self.integrator == "zoh":
             return ct.c2d(sysc, dt, "zoh", name="plant")
-        if self.integrator != "rk4":
-            raise ValueError(f"plant.integrator={self.integrator!r}: allowed {INTEGRATORS}")
         Ah = sysc.A * dt
         term, phi, gam = np.eye(6), np.eye(6), np.eye(6)
         for i in range(1, 5):
@@ -141,3 +170,11 @@ class TorsionalPendulum(nn.Module):
                 gam = gam + term / (i + 1)
         return ct.ss(phi, dt * gam @ sysc.B, sysc.C, sysc.D, dt, inputs=sysc.input_labels,
                      outputs=sysc.output_labels, name="plant")
+
+    def friction(self, dt: float) -> CoulombStiction | None:
+        """Coulomb + stiction on disk 3, its levels as the velocity changes they make over ``dt``."""
+        if not self.has_friction:
+            return None
+        sysd = self.discrete(dt)
+        g = float(sysd.B[self.omega_index, sysd.input_labels.index("f")])  # velocity change per N m over dt
+        return CoulombStiction(self.omega_index, self.coulomb * g, self.stiction * g)

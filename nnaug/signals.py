@@ -2,16 +2,28 @@
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
+from typing import Annotated
 
 import torch
 from torch import nn
+
+from nnaug.rules import FINITE, POSITIVE, Rule, checked, is_list, list_of
+
+__all__ = ["Constant", "SquareWave", "SumOfSines", "Piecewise"]
+
+#: break times of a piecewise signal
+BREAKS = Rule("must be a list of increasing finite numbers",
+              lambda x: is_list(x) and all(FINITE.test(v) for v in x)
+              and all(a < b for a, b in itertools.pairwise(x)))
 
 
 class Constant(nn.Module):
     """A constant signal."""
 
-    def __init__(self, value: float = 0.0):
+    @checked
+    def __init__(self, value: Annotated[float, FINITE] = 0.0):
         super().__init__()
         self.value = float(value)
 
@@ -22,7 +34,10 @@ class Constant(nn.Module):
 class SquareWave(nn.Module):
     """``before`` until ``start``, then ``high`` for the first half of each ``period`` and ``low`` for the second."""
 
-    def __init__(self, high: float, low: float = 0.0, period: float = 10.0, start: float = 0.0, before: float = 0.0):
+    @checked
+    def __init__(self, high: Annotated[float, FINITE], low: Annotated[float, FINITE] = 0.0,
+                 period: Annotated[float, POSITIVE] = 10.0, start: Annotated[float, FINITE] = 0.0,
+                 before: Annotated[float, FINITE] = 0.0):
         super().__init__()
         self.high, self.low, self.period = float(high), float(low), float(period)
         self.start, self.before = float(start), float(before)
@@ -36,7 +51,8 @@ class SquareWave(nn.Module):
 class SumOfSines(nn.Module):
     r""":math:`a \sum_i \sin(\omega_i t)` (eq. 60)."""
 
-    def __init__(self, amplitude: float, frequencies: Sequence[float]):
+    @checked
+    def __init__(self, amplitude: Annotated[float, FINITE], frequencies: Annotated[Sequence[float], list_of(FINITE)]):
         super().__init__()
         self.amplitude = float(amplitude)
         self.frequencies = [float(w) for w in frequencies]
@@ -49,7 +65,8 @@ class SumOfSines(nn.Module):
 class Piecewise(nn.Module):
     """``signals[i]`` on ``[breaks[i-1], breaks[i])``; the last one runs to the end."""
 
-    def __init__(self, signals: Sequence[nn.Module], breaks: Sequence[float]):
+    @checked
+    def __init__(self, signals: Sequence[nn.Module], breaks: Annotated[Sequence[float], BREAKS]):
         super().__init__()
         if len(breaks) != len(signals) - 1:
             raise ValueError(f"Piecewise: {len(signals)} signals need {len(signals) - 1} breaks, got {len(breaks)}")

@@ -6,20 +6,21 @@ Each law moves every parameter :math:`\\theta_i` of the approximator along its f
 (the hidden layer :math:`\\hat V` of ``shl``). Gains may be one value or one per batch member.
 """
 
-import abc
-from typing import Final
+
+import copy
+from typing import Annotated, Final
 
 import torch
-from torch import nn
+
+from nnaug.interfaces import UpdateLaw, gain_column
+from nnaug.rules import NONNEGATIVE, PER_MEMBER, POSITIVE, checked, choice, optional
+
+__all__ = ["UpdateLaw", "SigmaModification", "EModification", "Projection", "INTEGRATORS", "GAIN"]
 
 INTEGRATORS = ("exact", "euler")
-
-
-def _column(x, name: str) -> torch.Tensor:
-    value = torch.as_tensor(x, dtype=torch.float64).reshape(-1, 1)
-    if (value < 0).any():
-        raise ValueError(f"update_law.{name}={x}: must be >= 0")
-    return value
+#: an adaptation gain or leakage: one value, which may differ between batch members
+GAIN = Annotated[float, NONNEGATIVE, PER_MEMBER]
+OPTIONAL_GAIN = Annotated[float | None, optional(NONNEGATIVE), PER_MEMBER]
 
 
 def _like(c: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
@@ -27,40 +28,13 @@ def _like(c: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
     return c.reshape([c.shape[0]] + [1] * (p.dim() - 1))
 
 
-class UpdateLaw(nn.Module, abc.ABC):
-    """A law :math:`\\dot\\theta_i = -\\Gamma_i(\\tilde y_{ad}\\rho_{f,i} + \\dots)` sampled once a step.
-
-    :meth:`prepare` fixes the sample time before a run; :meth:`step` writes the new first
-    parameter into ``out`` and updates the others in place.
-    """
-
-    def __init__(self, gamma=100.0, gamma_v=None, integrator: str = "exact"):
-        super().__init__()
-        if integrator not in INTEGRATORS:
-            raise ValueError(f"update_law.integrator={integrator!r}: allowed {INTEGRATORS}")
-        self.integrator = integrator
-        self.register_buffer("gamma", _column(gamma, "gamma"))
-        self.register_buffer("gamma_v", _column(gamma if gamma_v is None else gamma_v, "gamma_v"))
-        self.dt = 0.0
-
-    def gains(self, i: int) -> torch.Tensor:
-        """:math:`\\Gamma_i`, (B or 1, 1)."""
-        return self.gamma if i == 0 else self.gamma_v
-
-    def prepare(self, dt: float, batch: int) -> None:
-        """Fix the sample time for the next run of ``batch`` members."""
-        for g in (self.gamma, self.gamma_v, *self.extra_gains()):
-            if g.shape[0] not in (1, batch):
-                raise ValueError(f"update_law: {g.shape[0]} gains for a batch of {batch}")
-        self.dt = float(dt)
-
-    def extra_gains(self) -> list[torch.Tensor]:
-        return []
-
-    @abc.abstractmethod
-    def step(self, params: list[torch.Tensor], y_ad: torch.Tensor, reg_f: list[torch.Tensor],
-             out: torch.Tensor) -> list[torch.Tensor]:
-        """One sample: ``y_ad`` (B, 1), ``reg_f[i]`` shaped like ``params[i]``; returns the new parameters."""
+def stack_gains(members: list[UpdateLaw], names: tuple[str, ...]) -> UpdateLaw:
+    """One law acting as ``members`` (the same law with per-member gains): a copy of the first with the
+    gain columns ``names`` of all of them, in order."""
+    out = copy.deepcopy(members[0])
+    for name in names:
+        out.register_buffer(name, torch.cat([getattr(m, name) for m in members]))
+    return out
 
 
 class SigmaModification(UpdateLaw):
@@ -78,28 +52,40 @@ class SigmaModification(UpdateLaw):
 
     Parameters
     ----------
-    gamma, gamma_v : float or sequence
-        Adaptation gains :math:`\Gamma_W, \Gamma_V \ge 0`; ``gamma_v`` defaults to ``gamma``.
-    sigma : float or sequence
+    gamma : float
+        Adaptation gain :math:`\Gamma_W \ge 0` of :math:`\hat W`.
+    sigma : float
         Leakage :math:`\sigma \ge 0`.
+    gamma_v : float or None
+        Adaptation gain :math:`\Gamma_V` of the other parameters (:math:`\hat V`); None: ``gamma``.
     integrator : {"exact", "euler"}
         How one sample of the law is taken.
+
+    The gains may differ between batch members.
     """
 
     #: one member with scalar gains (set by :meth:`prepare`): the update of W is then one product
     single: Final[bool]
 
-    def __init__(self, gamma=100.0, sigma=0.5, gamma_v=None, integrator: str = "exact"):
-        super().__init__(gamma, gamma_v, integrator)
-        self.register_buffer("sigma", _column(sigma, "sigma"))
+    @checked
+    def __init__(self, gamma: GAIN = 100.0, sigma: GAIN = 0.5, gamma_v: OPTIONAL_GAIN = None,
+                 integrator: Annotated[str, choice(*INTEGRATORS)] = "exact"):
+        super().__init__(gamma, gamma_v)
+        self.integrator = integrator
+        self.register_buffer("sigma", gain_column(sigma))
         self.scalar, self.single = True, False
         self.a: list[float] = []
         self.neg_c: list[float] = []
         self.a_t: list[torch.Tensor] = []
         self.neg_c_t: list[torch.Tensor] = []
 
-    def extra_gains(self) -> list[torch.Tensor]:
-        return [self.sigma]
+    def per_member(self) -> list[torch.Tensor]:
+        return [self.gamma, self.gamma_v, self.sigma]
+
+    @classmethod
+    def stack(cls, members: list["SigmaModification"]) -> "SigmaModification":
+        """One law acting as ``members``, each with its own gains."""
+        return stack_gains(members, ("gamma", "gamma_v", "sigma"))
 
     def coefficients(self, dt: float, i: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
         """``(a, c)`` of the sampled law for parameter ``i``, each (B or 1, 1)."""
@@ -153,20 +139,33 @@ class EModification(UpdateLaw):
 
     Parameters
     ----------
-    gamma, gamma_v : float or sequence
-        Adaptation gains; ``gamma_v`` defaults to ``gamma``.
-    sigma : float or sequence
+    gamma : float
+        Adaptation gain of :math:`\hat W`.
+    sigma : float
         Leakage gain :math:`\sigma \ge 0` (1/rad).
+    gamma_v : float or None
+        Adaptation gain of the other parameters; None: ``gamma``.
     integrator : {"exact", "euler"}
+        How one sample of the law is taken.
+
+    The gains may differ between batch members.
     """
 
-    def __init__(self, gamma=100.0, sigma=0.5, gamma_v=None, integrator: str = "exact"):
-        super().__init__(gamma, gamma_v, integrator)
-        self.register_buffer("sigma", _column(sigma, "sigma"))
+    @checked
+    def __init__(self, gamma: GAIN = 100.0, sigma: GAIN = 0.5, gamma_v: OPTIONAL_GAIN = None,
+                 integrator: Annotated[str, choice(*INTEGRATORS)] = "exact"):
+        super().__init__(gamma, gamma_v)
+        self.integrator = integrator
+        self.register_buffer("sigma", gain_column(sigma))
         self.euler = integrator == "euler"
 
-    def extra_gains(self) -> list[torch.Tensor]:
-        return [self.sigma]
+    def per_member(self) -> list[torch.Tensor]:
+        return [self.gamma, self.gamma_v, self.sigma]
+
+    @classmethod
+    def stack(cls, members: list["EModification"]) -> "EModification":
+        """One law acting as ``members``, each with its own gains."""
+        return stack_gains(members, ("gamma", "gamma_v", "sigma"))
 
     def step(self, params: list[torch.Tensor], y_ad: torch.Tensor, reg_f: list[torch.Tensor],
              out: torch.Tensor) -> list[torch.Tensor]:
@@ -202,23 +201,33 @@ class Projection(UpdateLaw):
 
     Parameters
     ----------
-    gamma, gamma_v : float or sequence
-        Adaptation gains; ``gamma_v`` defaults to ``gamma``.
-    w_max, v_max : float
-        Bounds on :math:`\|\hat W\|` and on the norm of each other parameter (``v_max`` defaults
-        to ``w_max``).
+    gamma : float
+        Adaptation gain of :math:`\hat W`.
+    w_max : float
+        Bound on :math:`\|\hat W\|`.
+    gamma_v : float or None
+        Adaptation gain of the other parameters; None: ``gamma``.
+    v_max : float or None
+        Bound on the norm of each other parameter; None: ``w_max``.
     epsilon : float
         Width of the band in which the projection acts.
+
+    The gains may differ between batch members.
 
     The gradient step is forward Euler; the radial scaling keeps it inside the bound.
     """
 
-    def __init__(self, gamma=100.0, w_max: float = 1.0, gamma_v=None, v_max=None, epsilon: float = 0.1):
-        super().__init__(gamma, gamma_v, "euler")
-        if not w_max > 0 or (v_max is not None and not v_max > 0) or not epsilon > 0:
-            raise ValueError(f"update_law: w_max={w_max}, v_max={v_max}, epsilon={epsilon} must be > 0")
+    @checked
+    def __init__(self, gamma: GAIN = 100.0, w_max: Annotated[float, POSITIVE] = 1.0, gamma_v: OPTIONAL_GAIN = None,
+                 v_max: Annotated[float | None, optional(POSITIVE)] = None, epsilon: Annotated[float, POSITIVE] = 0.1):
+        super().__init__(gamma, gamma_v)
         self.bounds = [float(w_max), float(w_max if v_max is None else v_max)]
         self.epsilon = float(epsilon)
+
+    @classmethod
+    def stack(cls, members: list["Projection"]) -> "Projection":
+        """One law acting as ``members``, each with its own gains."""
+        return stack_gains(members, ("gamma", "gamma_v"))
 
     def step(self, params: list[torch.Tensor], y_ad: torch.Tensor, reg_f: list[torch.Tensor],
              out: torch.Tensor) -> list[torch.Tensor]:

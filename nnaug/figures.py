@@ -1,19 +1,22 @@
 """Paper-style figures of a run (Figs. 6 and 7): output against command and y_nom, and the control;
-and the tracking error with the weight norm."""
+and the tracking error with the weight norm.
+
+Drawn with matplotlib's object-oriented API on figures of their own (no ``pyplot``), so that importing
+this module leaves the user's backend alone (notebooks included).
+"""
 
 from __future__ import annotations
 
 import io
-from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+from matplotlib.ticker import LogFormatter
+from PIL import Image
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Patch  # noqa: E402
-from matplotlib.ticker import LogFormatter  # noqa: E402
-from PIL import Image  # noqa: E402
+__all__ = ["response_figure", "error_figure", "running_rms", "png"]
 
 AUGMENTED, BASELINE = "tab:blue", "tab:red"
 #: colours of a saved PNG: a palette keeps a line plot ~3x smaller than RGBA, with no visible loss
@@ -52,7 +55,7 @@ def _schedule(axes, runs, adaptive_windows, linear_on: float) -> list:
     if adaptive_windows:
         handles.append(Patch(color=AUGMENTED, alpha=0.15, label="adaptive element on"))
     if linear_on > t[0]:
-        handles.append(plt.Line2D([], [], color="0.3", lw=0.9, ls="-.", label="linear controller on"))
+        handles.append(Line2D([], [], color="0.3", lw=0.9, ls="-.", label="linear controller on"))
     return handles
 
 
@@ -69,7 +72,8 @@ def response_figure(sig: dict[str, np.ndarray], baseline: dict[str, np.ndarray] 
     legend gives its peak; :func:`error_figure` draws it on a log scale).
     """
     t = sig["t"]
-    fig, (ax_y, ax_u) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, height_ratios=[2, 1])
+    fig = Figure(figsize=(9, 6))
+    ax_y, ax_u = fig.subplots(2, 1, sharex=True, height_ratios=[2, 1])
     deg = np.degrees
     saturated = not np.array_equal(sig["delta"], sig["u"])
     own = np.concatenate([deg(sig[k]) for k in ("y", "y_c", "y_nom", *(("y_m",) if saturated else ()))])
@@ -118,8 +122,9 @@ def error_figure(sig: dict[str, np.ndarray], baseline: dict[str, np.ndarray] | N
     t = sig["t"]
     window = min(window, (t[-1] - t[0]) / 10)
     adaptive = bool(adaptive_windows)
-    fig, axes = plt.subplots(2 if adaptive else 1, 1, figsize=(9, 5 if adaptive else 3.6), sharex=True,
-                             height_ratios=[2, 1] if adaptive else None, squeeze=False)
+    fig = Figure(figsize=(9, 5 if adaptive else 3.6))
+    axes = fig.subplots(2 if adaptive else 1, 1, sharex=True, height_ratios=[2, 1] if adaptive else None,
+                        squeeze=False)
     ax_e = axes[0, 0]
     with_ = ", augmented" if baseline is not None else ""
     curves = [(baseline, "y", "y_nom", BASELINE, "--", "$y - y_{nom}$, linear controller alone"),
@@ -149,11 +154,10 @@ def error_figure(sig: dict[str, np.ndarray], baseline: dict[str, np.ndarray] | N
     return fig
 
 
-def save_figure(fig, path: Path, dpi: int = 100) -> None:
-    """Write ``fig`` as a palette PNG and close it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    buf = io.BytesIO()
+def png(fig: Figure, dpi: int = 100) -> bytes:
+    """``fig`` as a palette PNG."""
+    buf, out = io.BytesIO(), io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
-    plt.close(fig)
     with Image.open(buf) as img:
-        img.convert("RGB").quantize(colors=PALETTE).save(path, optimize=True)
+        img.convert("RGB").quantize(colors=PALETTE).save(out, format="png", optimize=True)
+    return out.getvalue()

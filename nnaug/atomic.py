@@ -1,5 +1,5 @@
-"""What a run writes in its directory (trajectory.npz, metrics.json, tb/ and plots/) and a sweep at its root
-(summary.csv)."""
+"""Files written atomically: through a temporary file in the same folder, renamed over the target, so that a
+reader never sees a half-written file and a failed write leaves the previous one."""
 
 from __future__ import annotations
 
@@ -13,18 +13,19 @@ from pathlib import Path
 
 import numpy as np
 
-#: signals written to trajectory.npz and logged to TensorBoard
-SIGNALS = ("t", "y", "y_m", "y_c", "y_nom", "u", "delta", "u_h", "w_norm", "ytilde", "y_ad", "nu_ad", "nu_dc",
-           "u_lc")
+__all__ = ["write", "save_bytes", "save_json", "save_csv", "save_npz"]
 
 
-def _atomic(path: Path, write) -> None:
-    """Write through a temporary file in the same folder, then rename over ``path``."""
+def write(path: Path, write_to) -> None:
+    """Call ``write_to(f)`` on a temporary file in ``path``'s folder, then rename it over ``path``.
+
+    The temporary name (``.tmp-<random>``) holds no part of the target's, so that no reader that picks
+    files by name (TensorBoard: ``*tfevents*``) takes it for one."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
     try:
         with os.fdopen(fd, "wb") as f:
-            write(f)
+            write_to(f)
         os.chmod(tmp, 0o644)  # mkstemp makes it 0600
         os.replace(tmp, path)
     except BaseException:
@@ -32,10 +33,13 @@ def _atomic(path: Path, write) -> None:
         raise
 
 
-def save_trajectory(path: Path, signals: dict[str, np.ndarray]) -> None:
-    """``trajectory.npz``: each signal (T,) for one member, (B, T) for a batch; ``t`` is (T,)."""
-    arrays = {k: (v[0] if v.ndim == 2 and v.shape[0] == 1 else v) for k, v in signals.items() if k in SIGNALS}
-    _atomic(path, lambda f: np.savez(f, **arrays))
+def save_bytes(path: Path, data: bytes) -> None:
+    write(path, lambda f: f.write(data))
+
+
+def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Arrays as an uncompressed ``.npz``."""
+    write(path, lambda f: np.savez(f, **arrays))
 
 
 def _strict(x):
@@ -48,7 +52,8 @@ def _strict(x):
 
 
 def save_json(path: Path, data: dict) -> None:
-    _atomic(path, lambda f: f.write(json.dumps(_strict(data), indent=2, allow_nan=False).encode()))
+    """``data`` as strict JSON (NaN and infinities as null)."""
+    write(path, lambda f: f.write(json.dumps(_strict(data), indent=2, allow_nan=False).encode()))
 
 
 def save_csv(path: Path, rows: list[dict]) -> None:
@@ -59,4 +64,4 @@ def save_csv(path: Path, rows: list[dict]) -> None:
     writer = csv.DictWriter(text, fieldnames=columns, lineterminator="\n")
     writer.writeheader()
     writer.writerows(rows)
-    _atomic(path, lambda f: f.write(text.getvalue().encode()))
+    write(path, lambda f: f.write(text.getvalue().encode()))
