@@ -1,5 +1,6 @@
 # nnaug: a linear controller augmented with an adaptive element (Calise, Yang & Craig 2004).
-# Every key can be overridden on the command line, e.g. `nnaug experiment=fig6 adaptive.enabled=false`.
+# Every key can be overridden on the command line, e.g. `nnaug experiment=fig6 adaptive.enabled=false`;
+# docs/configuration.md lists every key.
 defaults:
   - plant: torsional
   - model: collocated
@@ -20,10 +21,10 @@ sim:
   t_final: 45.0      # length of the run (s)
   dtype: float64     # float64 | float32
   device: cpu
-  batch: 1          # members simulated at once; set by batch.values when it is given
   record_every: 1    # record every n-th sample (memory of large batches)
   threads: null      # torch intra-op threads; null: 1 below 512 members, every core from there; 0: torch's default
-  divergence_bound: 1.0e+6  # a member diverges once |x| of any loop state exceeds this (SI units); null: only NaN/Inf
+  divergence_bound: 1.0e+6  # a member diverges once a state or adapted parameter exceeds this (SI units); null: NaN/Inf only
+  engine: torchscript  # torchscript (compiled where it can be) | eager (plain torch, the reference)
 
 batch:               # per-member values in one process, e.g. '+batch.values={update_law.gamma: [50, 100]}'
   mode: grid         # grid: every combination | zip: the lists side by side
@@ -49,17 +50,25 @@ checks:              # design checks before every run (nnaug.checks; alone: `nna
 baseline: true       # with the adaptive element on, also run the linear controller alone for comparison
 metrics:
   frequencies: []    # rad/s: amplitude of y at each, per phase
+  summary: []        # [phase, metric] pairs of the summary line and the TensorBoard hparams; []: rms_y_ynom, last phase
 
-tensorboard:          # <run dir>/tb; `tensorboard --logdir runs` (README: TensorBoard)
-  every: 0.01        # seconds of simulated time between logged scalars
-  weights_every: 0.1 # seconds of simulated time between histograms of the adapted parameters (W, V); 0: none
+sinks:               # the outputs of a run, in order; `~sinks.tensorboard` drops one
+  trajectories:
+    _target_: nnaug.sinks.files.Trajectories
+  plots:
+    _target_: nnaug.sinks.plots.Plots
+    dpi: 100
+  tensorboard:       # <run dir>/tb and tb_linear_alone; `tensorboard --logdir runs` (docs/tensorboard.md)
+    _target_: nnaug.sinks.tensorboard.TensorBoard
+    every: 0.01        # seconds of simulated time between logged scalars
+    weights_every: 0.1 # seconds of simulated time between histograms of the adapted parameters (W, V); 0: none
 
 hydra:
   run:
-    dir: runs/${name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: runs/${name}/${now:%Y-%m-%d_%H-%M-%S}_${run_id:}
   sweep:
-    dir: runs/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    dir: runs/multirun/${now:%Y-%m-%d_%H-%M-%S}_${run_id:}
     subdir: ${hydra.job.num}
   callbacks:
     summary:         # <sweep dir>/summary.csv when a multirun ends: one row a run, its overrides and metrics
-      _target_: nnaug.callbacks.SweepSummary
+      _target_: nnaug.run.sweep.SweepSummary

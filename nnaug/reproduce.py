@@ -1,21 +1,26 @@
 """``nnaug-reproduce --out DIR``: run every experiment of the paper that exists and write ``DIR/report.md``.
 
 The experiments and claims are the tables of :mod:`nnaug.claims`. Each experiment is one ordinary
-run (:func:`nnaug.app.run` on the configuration composed through Hydra's compose API, in this
+run (:func:`nnaug.run.pipeline.run` on the configuration composed through Hydra's compose API, in this
 process), written to ``DIR/runs/<name>/`` like any run directory; the report reads its figures
 back from the run's ``metrics.json`` and puts the run's plots and metrics next to ``report.md``.
-Exit status 0, or 1 when an experiment failed (it is in the report).
+
+Overrides after the options apply to every experiment (``--only fig6 fig7 sim.t_final=5``: the names are
+those without ``=``). SIGINT or SIGTERM stops the experiment running (it keeps what it simulated) and the
+report is written for the experiments run so far. The exit status is the worst of the runs'
+(:mod:`nnaug.run.status`: 3 when one diverged, 130 when interrupted, ...), 1 when one raised an error.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import shutil
+import signal
 import sys
 import time
+from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib.metadata import version
 from pathlib import Path
@@ -24,8 +29,13 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig, OmegaConf
 
-from nnaug import app
-from nnaug.claims import CLAIMS, EXPERIMENTS, Claim, Experiment, fmt, in_unit, lookup, summary_line, unit
+from nnaug.claims import CLAIMS, EXPERIMENTS, Claim, Experiment
+from nnaug.metrics import fmt, in_unit, lookup, unit
+from nnaug.run import pipeline, status
+from nnaug.run.config import config_dir, register_resolvers
+from nnaug.run.results import summary_line
+
+__all__ = ["reproduce", "render", "main"]
 
 #: per-phase columns of an experiment's table: metric -> heading
 COLUMNS = {"rms_y_ynom": "rms(y − y_nom)", "rms_y_yc": "rms(y − y_c)", "rms_ytilde": "rms(y_m − y)",
@@ -38,56 +48,91 @@ def log(message: str) -> None:
 
 def available(experiment: Experiment) -> bool:
     """Whether the experiment's config exists."""
-    return (Path(app.config_dir()) / "experiment" / f"{experiment.config}.yaml").is_file()
+    return (Path(config_dir()) / "experiment" / f"{experiment.config}.yaml").is_file()
 
 
-def run_experiment(cfg: DictConfig, run_dir: Path) -> dict:
-    """One run into a fresh ``run_dir``, its configuration saved as Hydra does; returns metrics.json."""
+def run_experiment(cfg: DictConfig, run_dir: Path, given: dict) -> tuple[dict, bool]:
+    """One run into a fresh ``run_dir``, its configuration saved as Hydra does; returns its metrics.json and
+    whether a signal stopped it. ``given`` are the keys it was given, for TensorBoard's HParams."""
     shutil.rmtree(run_dir, ignore_errors=True)
     (run_dir / ".hydra").mkdir(parents=True)
     OmegaConf.save(cfg, run_dir / ".hydra" / "config.yaml")
-    app.run(cfg, run_dir)
-    return json.loads((run_dir / "metrics.json").read_text())
+    with status.RunRecord(run_dir, cfg.name) as record:
+        pipeline.run(cfg, record, given)
+    return status.read(run_dir), record.stop()
 
 
-def reproduce(out: Path, runs: Path, overrides=(), experiments=EXPERIMENTS, claims=CLAIMS) -> dict[str, dict]:
-    """Run the available ``experiments`` and write ``out/report.md`` with ``claims``; returns the
-    metrics of each run by experiment name.
+@dataclass
+class _Report:
+    """What the report is made of, filled as the experiments run."""
 
-    An experiment whose config does not exist yet is not run; one that fails (a refused
-    configuration, an error) is reported and the others go on.
+    results: dict = field(default_factory=dict)
+    walls: dict = field(default_factory=dict)
+    phases: dict = field(default_factory=dict)
+    skipped: dict = field(default_factory=dict)
+    codes: list = field(default_factory=list)
+
+
+def _run_one(exp: Experiment, i: int, n: int, runs: Path, out: Path, overrides, report: _Report) -> bool:
+    """Run one experiment into ``runs/<name>`` and file it in ``report``; whether a signal stopped it."""
+    t0 = time.perf_counter()
+    try:
+        cfg = compose("config", overrides=[f"experiment={exp.config}", *exp.overrides, *overrides])
+        log(f"[{i}/{n}] {exp.name} ({exp.figure}): {cfg.sim.t_final:g} s simulated, "
+            f"with{'' if cfg.baseline and cfg.adaptive.enabled else 'out'} the linear-controller-alone run")
+        given = {"experiment": exp.config, **dict(o.lstrip("+").split("=", 1) for o in (*exp.overrides, *overrides))}
+        result, stopped = run_experiment(cfg, runs / exp.name, given)
+    except Exception as err:  # noqa: BLE001 - reported in the report, and the exit status
+        report.skipped[exp.name] = f"Failed: {type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
+        report.codes.append(1)
+        log(f"    {exp.name}: {report.skipped[exp.name]}")
+        return False
+    report.codes.append(status.exit_status(result["status"]))
+    if "phases" not in result:
+        report.skipped[exp.name] = f"Failed: {result['status']}: {result.get('reason', '')}"
+        log(f"    {exp.name}: {report.skipped[exp.name]}")
+        return stopped
+    report.results[exp.name], report.walls[exp.name] = result, time.perf_counter() - t0
+    report.phases[exp.name] = OmegaConf.to_container(cfg.scenario.phases, resolve=True)
+    for png in sorted((runs / exp.name / "plots").glob("*.png")):
+        shutil.copyfile(png, out / f"{exp.name}_{png.name}")
+    shutil.copyfile(runs / exp.name / "metrics.json", out / f"{exp.name}_metrics.json")
+    log(f"    {report.walls[exp.name]:.1f} s: {summary_line(result)}")
+    return stopped
+
+
+def reproduce(out: Path, runs: Path, overrides=(), experiments=EXPERIMENTS, claims=CLAIMS) -> tuple[dict, int]:
+    """Run the available ``experiments`` and write ``out/report.md`` with ``claims``; returns the metrics of each
+    run by experiment name, and the exit status (the worst of the runs').
+
+    An experiment whose config does not exist yet is not run; one that fails (a refused configuration, an
+    error) is reported and the others go on. A signal stops the experiment running and the rest are not run;
+    the report is written for those run.
     """
     start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     todo = [e for e in experiments if available(e)]
-    results, walls, phases = {}, {}, {}
-    skipped = {e.name: f"Not run: `configs/experiment/{e.config}.yaml` does not exist yet" for e in experiments
-               if not available(e)}
-    with initialize_config_dir(config_dir=app.config_dir(), version_base="1.3"):
-        for i, exp in enumerate(todo, 1):
-            t0 = time.perf_counter()
-            try:
-                cfg = compose("config", overrides=[f"experiment={exp.config}", *exp.overrides, *overrides])
-                log(f"[{i}/{len(todo)}] {exp.name} ({exp.figure}): {cfg.sim.t_final:g} s simulated, "
-                    f"with{'' if cfg.baseline and cfg.adaptive.enabled else 'out'} the linear-controller-alone run")
-                run_dir = runs / exp.name
-                result = run_experiment(cfg, run_dir)
-            except Exception as err:  # noqa: BLE001 - reported in the report, and the exit status
-                skipped[exp.name] = f"Failed: {type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
-                log(f"    {exp.name}: {skipped[exp.name]}")
-                continue
-            results[exp.name], walls[exp.name] = result, time.perf_counter() - t0
-            phases[exp.name] = OmegaConf.to_container(cfg.scenario.phases, resolve=True)
-            for png in sorted((run_dir / "plots").glob("*.png")):
-                shutil.copyfile(png, out / f"{exp.name}_{png.name}")
-            shutil.copyfile(run_dir / "metrics.json", out / f"{exp.name}_metrics.json")
-            log(f"    {walls[exp.name]:.1f} s: {summary_line(result)}")
-    total = time.perf_counter() - start
-    (out / "report.md").write_text(render(experiments, claims, results, walls, phases, skipped, list(overrides),
-                                          total))
-    held = [c.holds(results) for c in claims if set(c.experiments) <= set(results)]
+    report = _Report(skipped={e.name: f"Not run: `configs/experiment/{e.config}.yaml` does not exist yet"
+                              for e in experiments if not available(e)})
+    with status.StopOnSignal() as stop, initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        try:
+            for i, exp in enumerate(todo, 1):
+                if stop() or _run_one(exp, i, len(todo), runs, out, overrides, report):
+                    stop.signum = stop.signum or signal.SIGINT
+                    break
+        except KeyboardInterrupt:
+            stop.signum = signal.SIGINT
+        finally:
+            if stop():
+                report.codes.append(status.EXIT_STATUS["interrupted"])
+                report.skipped.update({e.name: "Not run: interrupted" for e in todo if e.name not in report.results
+                                       and e.name not in report.skipped})
+            total = time.perf_counter() - start
+            (out / "report.md").write_text(render(experiments, claims, report.results, report.walls, report.phases,
+                                                  report.skipped, list(overrides), total))
+    held = [c.holds(report.results) for c in claims if set(c.experiments) <= set(report.results)]
     log(f"{sum(h is True for h in held)} of {len(held)} claims hold ({total:.0f} s); report: {out / 'report.md'}")
-    return results
+    return report.results, max(report.codes, default=0)
 
 
 def _threshold(claim: Claim) -> str:
@@ -176,18 +221,53 @@ def render(experiments, claims, results: dict, walls: dict, phases: dict, skippe
     return "\n".join(lines)
 
 
+def check(experiments, overrides) -> int:
+    """Validate each experiment's configuration with ``overrides`` (:func:`nnaug.run.pipeline.prepare`), one
+    line each; the exit status, 2 when one is refused."""
+    code = 0
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        for exp in experiments:
+            try:
+                pipeline.prepare(compose("config", overrides=[f"experiment={exp.config}", *exp.overrides,
+                                                              *overrides]))
+                log(f"{exp.name}: valid")
+            except Exception as err:  # noqa: BLE001  a refusal (ConfigError) or Hydra's, one line either way
+                log(f"{exp.name}: {str(err).splitlines()[0]}")
+                code = status.EXIT_STATUS["invalid"]
+    return code
+
+
 def main(argv=None) -> None:
+    """``nnaug-reproduce --out DIR [--runs DIR] [--only NAME ...] [overrides]``."""
+    register_resolvers()
     parser = argparse.ArgumentParser(prog="nnaug-reproduce", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="folder of report.md and its figures")
     parser.add_argument("--runs", type=Path, help="folder of the run directories (default: OUT/runs)")
-    parser.add_argument("--only", nargs="+", metavar="NAME", choices=[e.name for e in EXPERIMENTS],
-                        help="these experiments (and the claims on them) only")
+    parser.add_argument("--only", nargs="+", metavar="NAME", help="these experiments (and the claims on them) "
+                        "only: " + ", ".join(e.name for e in EXPERIMENTS))
+    parser.add_argument("--check", action="store_true", help="validate every experiment's configuration with the "
+                        "overrides, simulate nothing")
     parser.add_argument("overrides", nargs="*", help="Hydra overrides for every experiment, e.g. sim.t_final=5")
     args = parser.parse_args(argv)
-    experiments = [e for e in EXPERIMENTS if not args.only or e.name in args.only]
+    only = [a for a in args.only or [] if "=" not in a]
+    overrides = [*(a for a in args.only or [] if "=" in a), *args.overrides]
+    unknown = sorted(set(only) - {e.name for e in EXPERIMENTS})
+    if unknown:
+        parser.error(f"--only {' '.join(unknown)}: no such experiment; choose from "
+                     + ", ".join(e.name for e in EXPERIMENTS))
+    for folder in (args.out, args.runs):
+        if folder is not None and folder.exists() and not folder.is_dir():
+            parser.error(f"{folder}: exists and is not a folder")
+    experiments = [e for e in EXPERIMENTS if not only or e.name in only]
+    if args.check:
+        sys.exit(check([e for e in experiments if available(e)], overrides))
     claims = [c for c in CLAIMS if set(c.experiments) <= {e.name for e in experiments}]
-    results = reproduce(args.out, args.runs or args.out / "runs", args.overrides, experiments, claims)
-    sys.exit(0 if len(results) == len([e for e in experiments if available(e)]) else 1)
+    try:
+        _, code = reproduce(args.out, args.runs or args.out / "runs", overrides, experiments, claims)
+    except OSError as err:
+        print(f"nnaug-reproduce: {status.describe_os_error(err)}", file=sys.stderr)
+        code = status.EXIT_STATUS["failed"]
+    sys.exit(code)
 
 
 if __name__ == "__main__":

@@ -23,3 +23,4 @@ scenario:
 name: fig6
 metrics:
   frequencies: [16.0]   # rad/s, amplitude of y reported per phase
+  summary: [[all, rms_y_ynom], [settled, rms_y_yc]]   # the figures the paper's claims on it compare with the linear controller alone

@@ -36,3 +36,4 @@ scenario:
 name: fig7
 metrics:
   frequencies: [15.7]   # rad/s, amplitude of y reported per phase
+  summary: [[rejection_settled, amp_y@15.7], [last_8s, rms_y_ynom]]   # the figures the paper's claims on it compare with the linear controller alone

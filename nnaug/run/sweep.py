@@ -1,6 +1,6 @@
-"""Hydra callbacks: ``summary.csv`` at the root of a sweep (``nnaug -m ...``).
+"""The Hydra callback of a sweep (``nnaug -m ...``): ``summary.csv`` at its root, one row a run.
 
-``python -m nnaug.callbacks SWEEP_DIR`` (re)writes the summary of a sweep by hand: one still running, or one
+``python -m nnaug.run.sweep SWEEP_DIR`` (re)writes the summary of a sweep by hand: one still running, or one
 whose submitting process was lost before it could write it.
 """
 
@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import atexit
-import json
 import logging
 from pathlib import Path
 from typing import Any
@@ -17,17 +16,15 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-from nnaug.output import save_csv
+from nnaug.atomic import save_csv
+from nnaug.run import status
+
+__all__ = ["SweepSummary", "SUMMARY", "flatten", "overrides", "summary_rows", "write_summary", "describe"]
 
 log = logging.getLogger(__name__)
 
-#: ``status`` of a run that left no metrics.json (it failed, was killed, or is still running)
-MISSING = "missing"
 #: file name of the summary in the sweep's root folder
 SUMMARY = "summary.csv"
-#: statuses of the runs in the summary this process wrote last: a launcher runs the jobs in other
-#: processes, so this is how the command learns how they ended
-last_statuses: list[str] = []
 
 
 def flatten(data: dict, prefix: str = "") -> dict:
@@ -54,17 +51,18 @@ def summary_rows(sweep_dir: Path) -> list[dict]:
     A run is a folder below ``sweep_dir`` with ``.hydra/hydra.yaml`` (Hydra writes it as the job starts). Its
     row: ``job`` (``hydra.job.num``), ``dir`` (relative to ``sweep_dir``), one column per overridden key, then
     every entry of its ``metrics.json`` flattened with dotted keys (``phases.last_8s.rms_y_ynom``,
-    ``ratio.all.max_abs_u``, ...); a metric whose name is already a column is written as ``metrics.<name>``
-    (``metrics.experiment`` where ``experiment`` is overridden). A run without ``metrics.json`` has ``status``
-    :data:`MISSING` and no other metric.
+    ``ratio.all.max_abs_u``, ...), a batch's ``members`` left out; a metric whose name is already a column is
+    written as ``metrics.<name>`` (``metrics.experiment`` where ``experiment`` is overridden). A run without
+    ``metrics.json`` has status ``missing``, one whose process died while running ``killed``
+    (:func:`nnaug.run.status.read`).
     """
     rows = []
     for hydra_yaml in sweep_dir.glob("*/**/.hydra/hydra.yaml"):
         run_dir = hydra_yaml.parent.parent
         job = OmegaConf.load(hydra_yaml).hydra
         row = {"job": job.job.num, "dir": run_dir.relative_to(sweep_dir).as_posix(), **overrides(job.overrides.task)}
-        path = run_dir / "metrics.json"
-        metrics = flatten(json.loads(path.read_text())) if path.is_file() else {"status": MISSING}
+        data = status.read(run_dir)
+        metrics = flatten({k: v for k, v in data.items() if k not in ("members", "best")})
         row.update({(f"metrics.{k}" if k in row else k): v for k, v in metrics.items()})
         rows.append(row)
     return sorted(rows, key=lambda row: row["job"])
@@ -80,7 +78,7 @@ def write_summary(sweep_dir: Path) -> list[dict]:
 
 def describe(rows: list[dict]) -> str:
     """``"6 runs, 1 without metrics.json"``."""
-    return f"{len(rows)} runs, {sum(row['status'] == MISSING for row in rows)} without metrics.json"
+    return f"{len(rows)} runs, {sum(row['status'] == status.MISSING for row in rows)} without metrics.json"
 
 
 class SweepSummary(Callback):
@@ -93,7 +91,7 @@ class SweepSummary(Callback):
     Hydra 1.3 calls ``on_multirun_end`` only when every job returned: its basic sweeper re-raises the first
     failed job, and a launcher raises when it loses one (a killed worker, a SLURM time-out). So the summary is
     also written when the interpreter exits after a failed sweep (or Ctrl-C), its failed runs marked
-    :data:`MISSING`. Runs that never started have no folder and no row.
+    ``missing``. Runs that never started have no folder and no row.
     """
 
     def __init__(self) -> None:
@@ -110,14 +108,13 @@ class SweepSummary(Callback):
     def write(self) -> None:
         """Write the summary of the sweep started last."""
         rows = write_summary(self.sweep_dir)
-        last_statuses[:] = [row["status"] for row in rows]
         if rows:
             log.info("%s: %s", self.sweep_dir / SUMMARY, describe(rows))
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m nnaug.callbacks SWEEP_DIR``: write ``SWEEP_DIR/summary.csv`` from the runs there now."""
-    parser = argparse.ArgumentParser(prog="python -m nnaug.callbacks", description=main.__doc__)
+    """``python -m nnaug.run.sweep SWEEP_DIR``: write ``SWEEP_DIR/summary.csv`` from the runs there now."""
+    parser = argparse.ArgumentParser(prog="python -m nnaug.run.sweep", description=main.__doc__)
     parser.add_argument("sweep_dir", type=Path, help="root folder of the sweep (its hydra.sweep.dir)")
     sweep_dir = parser.parse_args(argv).sweep_dir
     rows = write_summary(sweep_dir)

@@ -1,20 +1,18 @@
-"""TensorBoard logging of a run: one event folder, ``<run dir>/tb``.
+"""TensorBoard events of a run: ``<run dir>/tb``, and ``<run dir>/tb_linear_alone`` for the linear controller
+alone, so that TensorBoard overlays the two on the same charts.
 
-Everything is logged from the finished trajectory: scalars of every recorded signal, histograms
-of the weights, the end-of-run figures, a custom-scalars layout and the hparams. A batch of B > 1
-members logs member ``i`` under ``member_<i>/``, and the layout adds one chart per signal that
-overlays all members.
+Everything is written from the finished run, each kind of event (signals, weights, images, layout, hparams)
+as one event file written atomically: scalars of every recorded signal, histograms of the adapted
+parameters, the end-of-run figures, a custom-scalars layout and the hparams. A batch of B > 1 members logs
+member ``i`` under ``member_<i>/``, and the layout adds one chart per signal that overlays all members.
 
-The scalars, histograms and images, nearly all of the bytes, are written in one go to event
-files of their own beside the writer's (:func:`write_events`): TensorBoard's writer checksums each
-record in pure Python (~150 µs for the 12 scalars of one step), which here is done for all short
-records at once with numpy; the long ones (the images) keep TensorBoard's checksum. The writer
-itself keeps the custom-scalars layout and the hparams.
+TensorBoard's writer checksums each record in pure Python (~150 µs for the 12 scalars of one step); here
+the short records are checksummed all at once with numpy, the long ones (the images) by TensorBoard's own
+function.
 """
 
 from __future__ import annotations
 
-import itertools
 import os
 import re
 import socket
@@ -22,15 +20,20 @@ import struct
 import time
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 from PIL import Image
 from tensorboard.compat.proto.event_pb2 import Event
 from tensorboard.compat.proto.summary_pb2 import HistogramProto, Summary
 from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c as tb_masked_crc32c
-from torch.utils.tensorboard import SummaryWriter
 
-from nnaug.callbacks import flatten
+from nnaug.atomic import save_bytes
+from nnaug.rules import NONNEGATIVE, POSITIVE, checked
+from nnaug.sinks import FinishedRun, Sink
+
+__all__ = ["TensorBoard", "SCALARS", "CHARTS", "WEIGHTS", "masked_crc32c", "write_events", "histograms", "layout",
+           "hparam_values"]
 
 #: logged scalars, tag -> trajectory key
 SCALARS = {"signals/y": "y", "signals/y_m": "y_m", "signals/y_c": "y_c", "signals/y_nom": "y_nom",
@@ -45,10 +48,6 @@ WEIGHTS = "weights/{}"
 BINS = 20
 
 
-def open_writer(run_dir: Path) -> SummaryWriter:
-    return SummaryWriter(log_dir=str(run_dir / "tb"))
-
-
 def _crc_table() -> np.ndarray:
     """Byte table of CRC-32C (Castagnoli, reflected polynomial 0x82F63B78)."""
     table = np.arange(256, dtype=np.uint32)
@@ -58,8 +57,6 @@ def _crc_table() -> np.ndarray:
 
 
 _CRC_TABLE = _crc_table()
-#: numbers the event files this process writes, so that no two share a name
-_FILE_NUMBER = itertools.count()
 
 
 #: bytes from which a record's CRC goes through TensorBoard's own function: the numpy one costs a
@@ -96,18 +93,17 @@ def _masked_crc32c_short(records: list[bytes]) -> np.ndarray:
     return out
 
 
-def write_events(writer: SummaryWriter, events: list[Event], suffix: str) -> Path:
-    """Write ``events`` as one event file ``events.out.tfevents.<time>.<host>.<pid>.<n><suffix>`` in
-    the writer's folder (TFRecord framing: length, its CRC, data, its CRC); returns its path."""
+def write_events(folder: Path, events: list[Event], kind: str) -> Path:
+    """Write ``events`` as one event file ``events.out.tfevents.<time>.<host>.<pid>.<kind>`` in ``folder``
+    (TFRecord framing: length, its CRC, data, its CRC), atomically; returns its path."""
     now = time.time()
     data = [Event(wall_time=now, file_version="brain.Event:2").SerializeToString()]
     data += [e.SerializeToString() for e in events]
     headers = [struct.pack("<Q", len(d)) for d in data]
     crcs = masked_crc32c(headers + data).tolist()
     n = len(data)
-    name = f"events.out.tfevents.{int(now):010d}.{socket.gethostname()}.{os.getpid()}.{next(_FILE_NUMBER)}{suffix}"
-    path = Path(writer.log_dir) / name
-    path.write_bytes(b"".join(h + struct.pack("<I", ch) + d + struct.pack("<I", cd)
+    path = folder / f"events.out.tfevents.{int(now):010d}.{socket.gethostname()}.{os.getpid()}.{kind}"
+    save_bytes(path, b"".join(h + struct.pack("<I", ch) + d + struct.pack("<I", cd)
                               for h, ch, d, cd in zip(headers, crcs[:n], data, crcs[n:])))
     return path
 
@@ -120,11 +116,9 @@ def _steps(t: np.ndarray, dt: float) -> list[int]:
     return np.round(np.asarray(t) / dt).astype(np.int64).tolist()
 
 
-def log_trajectory(writer: SummaryWriter, sig: dict[str, np.ndarray], dt: float, every: float) -> None:
-    """Scalars every ``every`` seconds of simulated time; the step is the sample index.
-
-    All tags of one step go out as one summary (``add_scalar`` per value costs ~20x more), all
-    steps as one event file (:func:`write_events`).
+def signal_events(sig: dict[str, np.ndarray], dt: float, every: float) -> list[Event]:
+    """Scalars every ``every`` seconds of simulated time; the step is the sample index and the wall time the
+    simulated time. All tags of one step are one summary (``add_scalar`` per value costs ~20x more).
     ``sig`` holds (T,) arrays for one member or (B, T) for a batch; a (T,) signal of a batch (the
     command, shared) is logged for every member.
     """
@@ -138,10 +132,9 @@ def log_trajectory(writer: SummaryWriter, sig: dict[str, np.ndarray], dt: float,
             tags.append(_tag(tag, b, batch))
             values.append(row[idx])
     values = np.asarray(values, dtype=np.float64)
-    events = [Event(wall_time=wall, step=step, summary=Summary(value=[
+    return [Event(wall_time=wall, step=step, summary=Summary(value=[
         Summary.Value(tag=tag, simple_value=v) for tag, v in zip(tags, values[:, j].tolist())]))
         for j, (step, wall) in enumerate(zip(_steps(t[idx], dt), t[idx].tolist()))]
-    write_events(writer, events, "signals")
 
 
 def histograms(w: np.ndarray, bins: int = BINS) -> list[HistogramProto | None]:
@@ -168,7 +161,7 @@ def histograms(w: np.ndarray, bins: int = BINS) -> list[HistogramProto | None]:
             for i in range(len(w))]
 
 
-def log_weights(writer: SummaryWriter, times: np.ndarray, weights: Mapping[str, np.ndarray], dt: float) -> None:
+def weight_events(times: np.ndarray, weights: Mapping[str, np.ndarray], dt: float) -> list[Event]:
     """Histograms of the parameter snapshots ``weights[name]`` (S, B, ...) taken at ``times`` (S,),
     tagged ``weights/<name>``.
 
@@ -182,13 +175,11 @@ def log_weights(writer: SummaryWriter, times: np.ndarray, weights: Mapping[str, 
                   for name, hs in hists.items() for b, h in enumerate(hs[s * batch:(s + 1) * batch]) if h is not None]
         if values:
             events.append(Event(wall_time=float(times[s]), step=step, summary=Summary(value=values)))
-    write_events(writer, events, "weights")
+    return events
 
 
-def log_images(writer: SummaryWriter, paths: list[Path], step: int) -> None:
+def image_events(paths: list[Path], step: int) -> list[Event]:
     """The PNG files ``paths`` as images ``plots/<stem>``, their bytes as written (no re-encoding)."""
-    if not paths:
-        return
     values = []
     for path in paths:
         with Image.open(path) as img:
@@ -196,7 +187,7 @@ def log_images(writer: SummaryWriter, paths: list[Path], step: int) -> None:
             channels = len(img.getbands())
         values.append(Summary.Value(tag=f"plots/{path.stem}", image=Summary.Image(
             height=height, width=width, colorspace=channels, encoded_image_string=path.read_bytes())))
-    write_events(writer, [Event(wall_time=time.time(), step=step, summary=Summary(value=values))], "images")
+    return [Event(wall_time=time.time(), step=step, summary=Summary(value=values))] if values else []
 
 
 def layout(batch: int) -> dict:
@@ -216,25 +207,81 @@ def layout(batch: int) -> dict:
     return out
 
 
-def hparams(config: Mapping) -> dict:
-    """A configuration as hparams: dotted keys (``update_law.gamma``), lists as their ``str``
-    (hparams take scalars only)."""
-    scalar = (bool, int, float, str, type(None))
-    return {k: v if isinstance(v, scalar) else str(v) for k, v in flatten(config).items()}
+def _logged(traj) -> dict[str, np.ndarray]:
+    """The signals of a trajectory as logged: a batch's as they are, one run's up to its divergence."""
+    return (traj if traj.batch > 1 else traj.member(0)).signals
+
+
+def hparam_values(keys: Mapping) -> dict:
+    """Values as hparams take them: numbers, booleans and strings as they are, ``None`` as ``"null"`` (the
+    hparams plugin would drop it), anything else as its text."""
+    return {k: "null" if v is None else v if isinstance(v, (bool, int, float, str)) else str(v)
+            for k, v in keys.items()}
 
 
 def hparam_metrics(result: dict) -> dict[str, float]:
-    """The final metrics of a run as hparams metrics: ``metrics/<group>/<phase>/<metric>`` for each
-    per-phase metric (groups ``phases``, ``baseline``, ``ratio``), and the run-level figures."""
-    out = {"metrics/diverged": float(result["status"] == "diverged"), "metrics/w_norm_final": result["w_norm_final"],
-           "metrics/loop_wall_s": result["loop_wall_s"]}
-    for group in ("phases", "baseline", "ratio"):
-        for phase, entry in result.get(group, {}).items():
-            out.update({f"metrics/{group}/{phase}/{k}": float(v) for k, v in entry.items()})
+    """The run's summary metrics (``metrics.summary``) as hparams metrics, ``metrics/<group>/<phase>/<metric>``
+    with group ``phases`` (the run), ``baseline`` (linear controller alone) and ``ratio``, and whether it
+    diverged and the final weight norm."""
+    out = {"metrics/diverged": float(result["status"] in ("diverged", "partly_diverged")),
+           "metrics/w_norm_final": float(result.get("w_norm_final", np.nan))}
+    for phase, metric in result.get("summary", []):
+        for group in ("phases", "baseline", "ratio"):
+            value = result.get(group, {}).get(phase, {}).get(metric)
+            if value is not None:
+                out[f"metrics/{group}/{phase}/{metric}"] = float(value)
     return out
 
 
-def log_hparams(writer: SummaryWriter, config: Mapping, result: dict) -> None:
-    """The flattened ``config`` against the final metrics, in the run's own folder (``run_name="."``),
-    so that the runs of a sweep line up in the HPARAMS tab when TensorBoard is pointed at the sweep."""
-    writer.add_hparams(hparams(config), hparam_metrics(result), run_name=".")
+def hparam_events(keys: Mapping, result: dict) -> list[Event]:
+    """The hparams session of the run, ``keys`` against its metrics, as torch's ``add_hparams`` writes it
+    with ``run_name="."``: the experiment, session start and end summaries, and each metric as a scalar."""
+    from torch.utils.tensorboard.summary import hparams, scalar
+
+    metrics = hparam_metrics(result)
+    now = time.time()
+    return [Event(wall_time=now, summary=s) for s in hparams(hparam_values(keys), metrics)] + \
+        [Event(wall_time=now, step=0, summary=scalar(k, v)) for k, v in metrics.items()]
+
+
+def layout_event(batch: int) -> Event:
+    """The custom-scalars layout (:func:`layout`) as an event."""
+    from torch.utils.tensorboard.summary import custom_scalars
+
+    return Event(wall_time=time.time(), summary=custom_scalars(layout(batch)))
+
+
+class TensorBoard(Sink):
+    """The run's TensorBoard run, ``tb/``, and the linear controller alone's, ``tb_linear_alone/``.
+
+    Parameters
+    ----------
+    every : float
+        Seconds of simulated time between logged scalars.
+    weights_every : float
+        Seconds of simulated time between histograms of the adapted parameters; 0: none.
+    """
+
+    @checked
+    def __init__(self, every: Annotated[float, POSITIVE] = 0.01, weights_every: Annotated[float, NONNEGATIVE] = 0.1):
+        self.every, self.weights_every = float(every), float(weights_every)
+
+    def snapshot_every(self, dt: float) -> int:
+        return max(0, round(self.weights_every / dt))
+
+    def write(self, run: FinishedRun) -> list[Path]:
+        traj, folder = run.trajectory, run.run_dir / "tb"
+        out = [write_events(folder, [layout_event(traj.batch)], "layout"),
+               write_events(folder, signal_events(_logged(traj), run.dt, self.every), "signals")]
+        if traj.weights is not None:
+            out.append(write_events(folder, weight_events(traj.weight_times, traj.weights, run.dt), "weights"))
+        images = [p for p in run.files if p.suffix == ".png"]
+        if images:
+            step = round(traj.t_end / run.dt) if len(traj.signals["t"]) else 0
+            out.append(write_events(folder, image_events(images, step), "images"))
+        out.append(write_events(folder, hparam_events(run.hparams, run.result), "hparams"))
+        if run.baseline is not None:
+            alone = run.run_dir / "tb_linear_alone"
+            out.append(write_events(alone, [layout_event(traj.batch)], "layout"))
+            out.append(write_events(alone, signal_events(_logged(run.baseline), run.dt, self.every), "signals"))
+        return out

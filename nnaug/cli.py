@@ -1,0 +1,183 @@
+"""The console scripts: ``nnaug`` (a run of an experiment, or a sweep with ``-m``) and ``nnaug-check`` (the
+validation and design checks of the same configuration alone).
+
+Each job keeps its status in its run directory (:mod:`nnaug.run.status`); the command exits with the worst
+of its jobs', read back from there (a sweep's from its ``summary.csv``). A refusal, by nnaug or by Hydra,
+is one line on stderr.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import difflib
+import os
+import sys
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.errors import HydraException
+from hydra.types import RunMode
+from omegaconf import DictConfig, OmegaConf
+
+from nnaug.run import pipeline, status
+from nnaug.run.config import config_dir, register_resolvers, resolve
+from nnaug.run.results import summary_line
+from nnaug.run.sweep import summary_rows
+
+__all__ = ["main", "check"]
+
+
+def _choices_and_keys(cfg: DictConfig) -> dict:
+    """The keys this job was given on the command line and their values: a group option by its name, a value
+    as resolved (``experiment`` always)."""
+    hc = HydraConfig.get()
+    choices = dict(hc.runtime.choices)
+    out = {"experiment": choices.get("experiment")}
+    for o in OverridesParser.create().parse_overrides(list(hc.overrides.task)):
+        key = o.get_key_element().lstrip("+~")
+        if key.startswith("hydra.") or o.is_delete():
+            continue
+        value = choices.get(key) if key in choices else OmegaConf.select(cfg, key, default=None)
+        out[key] = resolve(value) if OmegaConf.is_config(value) else value
+    return out
+
+
+def _say(program: str, message: str) -> None:
+    print(f"{program}: {message}", file=sys.stderr)
+
+
+def run_job(cfg: DictConfig) -> None:
+    """One job of ``nnaug``: the run of ``cfg`` into its run directory. A refused, diverged or interrupted run
+    returns normally, so that the other runs of a sweep go on; an interrupt then ends the sweep."""
+    hc = HydraConfig.get()
+    name = OmegaConf.select(cfg, "name", default=None, throw_on_resolution_failure=False)
+    record = status.RunRecord(Path(hc.runtime.output_dir), name, f"{hc.job.name}.log")
+    result = None
+    with record:
+        result = pipeline.run(cfg, record, _choices_and_keys(cfg))
+    if result is not None and record.status == result["status"] and "reason" not in result:
+        print(f"{summary_line(result)} -> {record.run_dir}")
+    else:
+        _say("nnaug", f"{record.status}: {(result or {}).get('reason') or record.reason} -> {record.run_dir}")
+    if record.stop():
+        raise KeyboardInterrupt
+
+
+def check_job(cfg: DictConfig) -> None:
+    """One job of ``nnaug-check``: validation and design checks (``checks.json``), nothing simulated."""
+    hc = HydraConfig.get()
+    record = status.RunRecord(Path(hc.runtime.output_dir), OmegaConf.select(cfg, "name", default=None),
+                              f"{hc.job.name}.log")
+    with record:
+        pipeline.write_checks(pipeline.prepare(cfg), record)
+        record.finish({"status": "ok", "checks_only": True})
+    if record.status != "ok":
+        _say("nnaug-check", f"{record.status}: {record.reason}")
+
+
+class Job:
+    """A command's task function: runs ``fn`` on each job's configuration and keeps the run directories of the
+    jobs run in this process (a launcher's workers run copies of it)."""
+
+    def __init__(self, fn):
+        self.fn, self.__name__, self.run_dirs = fn, fn.__name__, []
+
+    def __call__(self, cfg: DictConfig) -> None:
+        self.run_dirs.append(Path(HydraConfig.get().runtime.output_dir))
+        self.fn(cfg)
+
+    def statuses(self) -> list[str]:
+        """The statuses of the jobs of the command that just ran, from their run directories: those run here,
+        or those of the sweep's summary (its jobs ran elsewhere)."""
+        if self.run_dirs:
+            return [status.read(d)["status"] for d in self.run_dirs]
+        if HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN:
+            return [row["status"] for row in summary_rows(Path(HydraConfig.get().sweep.dir).absolute())]
+        return []
+
+
+def _nearest_key(key: str) -> str:
+    """``; did you mean <key>?`` for an unknown key of the command line, from the default configuration."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        flat = _flat(OmegaConf.to_container(compose("config"), resolve=False))
+    close = difflib.get_close_matches(key, flat, n=1, cutoff=0.5)
+    return f"; did you mean {close[0]}?" if close else ""
+
+
+def _flat(d: dict, prefix: str = "") -> list[str]:
+    out = []
+    for k, v in d.items():
+        out += _flat(v, f"{prefix}{k}.") if isinstance(v, dict) else [f"{prefix}{k}"]
+    return out
+
+
+def hydra_error(err: BaseException) -> tuple[str, int]:
+    """One line and the exit status for an error raised by Hydra or before a job: 4 for a file that cannot be
+    written (a read-only or full disk, a run directory under a file), else 1."""
+    cause = err
+    while cause is not None and not (isinstance(cause, OSError) and not isinstance(cause, HydraException)):
+        cause = cause.__cause__
+    if cause is not None:
+        return status.describe_os_error(cause), status.EXIT_STATUS["failed"]
+    text = str(err).split("Config search path:")[0]
+    key = getattr(err.__cause__, "full_key", None)
+    if key and "not in struct" in str(err.__cause__):
+        return f"{key}: unknown key{_nearest_key(key)} (Hydra: {text.splitlines()[0]})", 1
+    out: list[str] = []
+    for line in text.splitlines():
+        if line.startswith(("\t", "    ")) and out and out[-1].endswith((":", ",")):  # an item of a list
+            out[-1] += (" " if out[-1].endswith(":") else " ") + line.strip() + ","
+        elif line.strip():
+            out[-1:] = [out[-1].rstrip(",")] if out else []
+            out.append(line.strip())
+    out[-1:] = [out[-1].rstrip(",")] if out else []
+    return "; ".join(out), 1
+
+
+def _command(fn, program: str) -> None:
+    """Run ``fn`` as the job of Hydra's command line (argv: overrides), then exit with the worst status of
+    its jobs."""
+    register_resolvers()
+    job = Job(fn)
+    with _full_errors():
+        try:
+            hydra.main(version_base="1.3", config_path=config_dir(), config_name="config")(job)()
+        except KeyboardInterrupt:
+            sys.exit(status.EXIT_STATUS["interrupted"])
+        except Exception as err:  # noqa: BLE001  Hydra's refusals and environment errors: one line
+            message, code = hydra_error(err)
+            _say(program, message)
+            sys.exit(code)
+    sys.exit(max((status.exit_status(s) for s in job.statuses()), default=0))
+
+
+@contextlib.contextmanager
+def _full_errors():
+    """Hydra re-raises errors instead of printing them (``HYDRA_FULL_ERROR=1``), so that they are one line."""
+    previous = os.environ.get("HYDRA_FULL_ERROR")
+    os.environ["HYDRA_FULL_ERROR"] = "1"
+    try:
+        yield
+    finally:
+        if previous is None:
+            del os.environ["HYDRA_FULL_ERROR"]
+        else:
+            os.environ["HYDRA_FULL_ERROR"] = previous
+
+
+def main() -> None:
+    """``nnaug [overrides]``: run the configured experiment (or a sweep with ``-m``)."""
+    _command(run_job, "nnaug")
+
+
+def check() -> None:
+    """``nnaug-check [overrides]``: validate the configuration and run the design checks only."""
+    _command(check_job, "nnaug-check")
+
+
+if __name__ == "__main__":
+    main()

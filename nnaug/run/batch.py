@@ -1,0 +1,133 @@
+"""Batches in one process: per-member values of configuration keys, given as lists or ranges, as a grid or zipped.
+
+``batch.values`` maps keys to per-member values::
+
+    nnaug experiment=fig7 '+batch.values={update_law.gamma: [50, 100, 200], seed: "range(0, 4)"}'
+
+gives 3 x 4 = 12 members (``batch.mode=grid``); ``batch.mode=zip`` pairs equal-length lists instead. A
+value is a list, or one of ``range(start, stop[, step])``, ``linspace(start, stop, n)``, ``logspace(a, b, n)``
+(``10**a`` to ``10**b``). Every spec is sized before anything is allocated, and each member's value is
+checked by the rule of its key, as the same value of a single run would be.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import re
+from collections.abc import Mapping
+
+import numpy as np
+
+from nnaug.rules import ConfigError, is_list, refuse, show
+from nnaug.run.schema import MAX_SAMPLES, per_member_keys
+
+__all__ = ["MAX_MEMBERS", "parse_values", "expand", "check_size"]
+
+#: most members of one batch
+MAX_MEMBERS = 10**6
+
+_FORM = re.compile(r"^\s*(range|linspace|logspace)\((.*)\)\s*$")
+_ALLOWED = "allowed a list, range(a, b[, step]), linspace(a, b, n) or logspace(a, b, n)"
+
+
+def _numbers(key: str, spec: str, text: str) -> list[float]:
+    try:
+        args = [float(a) for a in text.split(",")]
+    except ValueError:
+        raise refuse(f"batch.values.{key}", spec, f"the arguments must be numbers; {_ALLOWED}") from None
+    if not all(math.isfinite(a) for a in args):
+        raise refuse(f"batch.values.{key}", spec, "the arguments must be finite numbers")
+    return args
+
+
+def _range(key: str, spec: str, args: list[float]) -> list:
+    if not 1 <= len(args) <= 3:
+        raise refuse(f"batch.values.{key}", spec, "range takes (stop), (start, stop) or (start, stop, step)")
+    start, stop, step = ([0.0] + args + [1.0])[-3:] if len(args) == 1 else (args + [1.0])[:3]
+    if step == 0:
+        raise refuse(f"batch.values.{key}", spec, "the step of a range must be != 0")
+    n = max(0, math.ceil((stop - start) / step))
+    if n == 0:
+        raise refuse(f"batch.values.{key}", spec, "the range is empty")
+    if n > MAX_MEMBERS:
+        raise refuse(f"batch.values.{key}", spec, f"gives {n:.3g} values; at most {MAX_MEMBERS:.0e} members")
+    values = np.arange(n) * step + start
+    return [int(v) for v in values] if all(a.is_integer() for a in args) else [float(v) for v in values]
+
+
+def parse_values(key: str, spec) -> list:
+    """The list of values ``key`` takes across the members, from its spec; refused in one line naming
+    ``batch.values.<key>`` when the spec is malformed, empty or too long."""
+    if isinstance(spec, str):
+        match = _FORM.match(spec)
+        if not match:
+            raise refuse(f"batch.values.{key}", spec, _ALLOWED)
+        form, args = match.group(1), _numbers(key, spec, match.group(2))
+        if form == "range":
+            return _range(key, spec, args)
+        if len(args) != 3 or not args[2].is_integer() or not 1 <= args[2] <= MAX_MEMBERS:
+            raise refuse(f"batch.values.{key}", spec, f"{form} takes (start, stop, n) with n an integer in "
+                                                      f"[1, {MAX_MEMBERS:.0e}]")
+        space = np.linspace if form == "linspace" else np.logspace
+        return [float(v) for v in space(args[0], args[1], int(args[2]))]
+    values = list(spec) if is_list(spec) else [spec]
+    if not values:
+        raise ConfigError(f"batch.values.{key}: empty; {_ALLOWED}")
+    if len(values) > MAX_MEMBERS:
+        raise ConfigError(f"batch.values.{key}: {len(values)} values; at most {MAX_MEMBERS:.0e} members")
+    return values
+
+
+def _flatten(d: Mapping, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, Mapping) and "_target_" not in v:
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def expand(c: Mapping) -> tuple[int, dict[str, list]]:
+    """The number of members and each per-member key's values (one a member), from ``batch.values`` and
+    ``batch.mode`` of the resolved configuration ``c``; every value checked by its key's rule.
+
+    A key that is not per-member in this configuration, a malformed spec, zipped lists of different
+    lengths, a batch of more than :data:`MAX_MEMBERS` members and a value its key's rule refuses are
+    refused in one line (:class:`~nnaug.rules.ConfigError`).
+    """
+    spec = _flatten(c["batch"]["values"])
+    allowed = per_member_keys(c)
+    for key in spec:
+        if key not in allowed:
+            raise ConfigError(f"batch.values.{key}: not a per-member key of this configuration; per-member keys: "
+                              f"{', '.join(allowed)}")
+    lists = {key: parse_values(key, v) for key, v in spec.items()}
+    for key, values in lists.items():
+        for b, value in enumerate(values):
+            try:
+                allowed[key].check(key, value)
+            except ConfigError as err:
+                raise ConfigError(f"batch.values.{err} (value {b} of {show(values)})") from None
+    if not lists:
+        return 1, {}
+    if c["batch"]["mode"] == "zip":
+        lengths = {len(v) for v in lists.values()}
+        if len(lengths) > 1:
+            raise ConfigError(f"batch.mode=zip: the lists of batch.values have different lengths {sorted(lengths)}")
+        return lengths.pop(), lists
+    n = math.prod(len(v) for v in lists.values())
+    if n > MAX_MEMBERS:
+        raise ConfigError(f"batch.values: the grid has {n:.3g} members; at most {MAX_MEMBERS:.0e}")
+    combos = list(itertools.product(*lists.values()))
+    return n, {key: [combo[i] for combo in combos] for i, key in enumerate(lists)}
+
+
+def check_size(n_members: int, n_samples: int, record_every: int) -> None:
+    """Refuse a batch whose recorded samples of all members exceed :data:`~nnaug.run.schema.MAX_SAMPLES`."""
+    recorded = -(-n_samples // record_every)
+    if recorded * n_members > MAX_SAMPLES:
+        raise refuse("batch.values", f"{n_members} members", f"at most {MAX_SAMPLES // recorded} members of "
+                     f"{recorded} recorded samples: at most {MAX_SAMPLES:.0e} recorded samples in all "
+                     "(sim.record_every thins them)")

@@ -1,0 +1,89 @@
+"""Every block of a run, built once from the resolved configuration: one instance per distinct batch member
+of each group with per-member values, combined by the block's own ``stack``."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import control as ct
+from hydra.utils import instantiate
+from omegaconf import DictConfig
+
+from nnaug.interfaces import Approximator, Features, InterfaceError, Plant, UpdateLaw
+from nnaug.rules import ConfigError, show
+from nnaug.run.config import affected_groups, member_groups
+from nnaug.run.schema import GROUPS
+
+__all__ = ["Blocks", "build"]
+
+
+@dataclass
+class Blocks:
+    """The blocks of a run of ``n_members`` members: ``plants`` one per member (the same object where
+    members share a plant), every other block one for the whole batch."""
+
+    n_members: int
+    plants: list[Plant]
+    model: ct.StateSpace
+    controller: ct.StateSpace
+    compensator: list[ct.StateSpace]
+    spr: ct.StateSpace
+    features: Features
+    approximator: Approximator
+    update_law: UpdateLaw
+    scenario: object
+
+    @property
+    def plant(self) -> Plant:
+        """The first member's plant (the one of a single run)."""
+        return self.plants[0]
+
+
+def _build(group: str, node: Mapping, extra: dict, member: str = ""):
+    """One block from its resolved node; a constructor's refusal in one line."""
+    try:
+        return instantiate(node, _convert_="all", **extra)
+    except Exception as err:  # noqa: BLE001  a constructor's refusal, whatever its type
+        cause = err
+        while cause.__cause__ is not None and not isinstance(cause, ConfigError):
+            cause = cause.__cause__  # Hydra's InstantiationException wraps the constructor's error
+        if isinstance(cause, ConfigError):
+            raise ConfigError(f"{cause}{member}") from None
+        msg = str(cause).strip().splitlines()[0] if str(cause).strip() else ""
+        raise ConfigError(f"{group}: cannot be built ({type(cause).__name__}: {msg}){member}") from None
+
+
+def _stack(group: str, members: list):
+    """The blocks of the members as one: the block itself when all share it, else its class's ``stack``."""
+    if all(m is members[0] for m in members):
+        return members[0]
+    stack = getattr(type(members[0]), "stack", None)
+    if stack is None:
+        raise InterfaceError(f"{group}: {type(members[0]).__name__} has per-member arguments but no stack(blocks) "
+                             "classmethod to combine the members")
+    return stack(members)
+
+
+def build(cfg: DictConfig, c: dict, columns: dict[str, list], dt: float) -> Blocks:
+    """Every block of the configuration (``cfg`` as composed, ``c`` resolved) for the batch ``columns``
+    (per-member key -> one value a member; empty for a single run)."""
+    n = len(next(iter(columns.values()))) if columns else 1
+    varying = affected_groups(cfg, list(columns)) if columns else []
+    per_member, index = member_groups(cfg, columns, varying) if varying else ([], [0] * n)
+    blocks: dict = {}
+    for group in GROUPS:
+        extra = {"n_eta": blocks["features"].n_eta(dt)} if group == "approximator" else {}
+        if group not in varying:
+            blocks[group] = _build(group, c[group], extra)
+            continue
+        distinct = []
+        for i, nodes in enumerate(per_member):
+            b = index.index(i)
+            where = ", ".join(f"{k}={show(v[b])}" for k, v in columns.items())
+            distinct.append(_build(group, nodes[group], extra, f" (member {b}: {where})"))
+        members = [distinct[i] for i in index]
+        blocks[group] = members if group == "plant" else _stack(group, members)
+    if "plant" not in varying:
+        blocks["plant"] = [blocks["plant"]] * n
+    return Blocks(n, blocks.pop("plant"), **blocks)

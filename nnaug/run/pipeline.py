@@ -1,0 +1,174 @@
+"""One run of a configuration, each part once, in order: the configuration is validated and its blocks built
+(:func:`prepare`), the design checked (:func:`design`), the loop fused and simulated with and without the
+adaptive element (:func:`simulate`), the metrics computed (:mod:`nnaug.run.results`) and every sink written
+(:mod:`nnaug.sinks`)."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig
+from tqdm import tqdm
+
+from nnaug.atomic import save_json
+from nnaug.checks import Check, design_checks, enforce, report, table
+from nnaug.design import error_base
+from nnaug.run import batch
+from nnaug.run.blocks import Blocks, build
+from nnaug.run.config import resolve
+from nnaug.run.results import run_result
+from nnaug.run.schema import check_config
+from nnaug.run.status import RunRecord, describe_os_error
+from nnaug.run.validate import check_blocks, check_relations
+from nnaug.sim.driver import Schedule, Simulator
+from nnaug.sim.trajectory import Trajectory
+from nnaug.sinks import FinishedRun
+
+__all__ = ["Prepared", "prepare", "design", "simulator", "simulate", "run", "write_checks", "torch_threads",
+           "ALL_CORES_FROM"]
+
+log = logging.getLogger(__name__)
+
+DTYPES = {"float64": torch.float64, "float32": torch.float32}
+#: with ``sim.threads`` null, a batch of this many members or more runs on every core, a smaller one on one
+#: thread (``bench_loop.py --threads``: 16 members 24 % slower on two threads, 1024 members 28 % faster)
+ALL_CORES_FROM = 512
+#: wall time (s) before a run shows its progress bar: short runs stay quiet
+PROGRESS_DELAY = 2.0
+
+
+@dataclass
+class Prepared:
+    """A validated configuration (``c``, resolved), its batch (``columns``: key -> one value a member) and
+    its blocks, built once."""
+
+    c: dict
+    columns: dict[str, list]
+    blocks: Blocks
+
+    @property
+    def dt(self) -> float:
+        return self.c["sim"]["dt"]
+
+
+def prepare(cfg: DictConfig) -> Prepared:
+    """Validate the composed configuration (keys, values, relations, every batch member) and build its
+    blocks; raises :class:`~nnaug.rules.ConfigError` (one line) before anything is simulated."""
+    c = resolve(cfg)
+    check_config(c)
+    check_relations(c)
+    n, columns = batch.expand(c)
+    batch.check_size(n, round(c["sim"]["t_final"] / c["sim"]["dt"]), c["sim"]["record_every"])
+    blocks = build(cfg, c, columns, c["sim"]["dt"])
+    check_blocks(blocks, c["sim"]["dt"])
+    return Prepared(c, columns, blocks)
+
+
+def design(p: Prepared) -> list[Check]:
+    """The design checks (:mod:`nnaug.checks`) of the blocks, for the error dynamics the compensator was
+    designed for (``compensator.model`` set: the model's, else :math:`s^r`)."""
+    b, r = p.blocks, p.c["checks"]["r"]
+    base = error_base(r, b.model) if p.c["compensator"].get("model") is not None else None
+    return design_checks(list(dict.fromkeys(b.plants)), b.model, b.controller, b.compensator, b.spr,
+                         b.scenario.disturbance, r=r, error_base=base)
+
+
+def simulator(p: Prepared) -> Simulator:
+    """The fused loop and the stepper of the blocks, in the configured precision and device."""
+    b, c = p.blocks, p.c
+    sim = Simulator.of_blocks(b.plants, b.model, b.controller, b.compensator, b.spr, b.features, b.approximator,
+                              b.update_law, p.dt, c["adaptive"]["realign"], c["actuator"]["limit"],
+                              c["hedge"]["enabled"], c["sim"]["engine"])
+    return sim.to(device=c["sim"]["device"], dtype=DTYPES[c["sim"]["dtype"]])
+
+
+@contextlib.contextmanager
+def torch_threads(c: dict, n_members: int):
+    """torch's intra-op threads for the run (``sim.threads``; null: one thread below :data:`ALL_CORES_FROM`
+    members, every core from there; 0: torch's setting), restored after."""
+    wanted = c["sim"]["threads"]
+    if wanted is None:
+        wanted = 1 if n_members < ALL_CORES_FROM else os.cpu_count() or 1
+    previous = torch.get_num_threads()
+    if wanted:
+        torch.set_num_threads(wanted)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+@contextlib.contextmanager
+def progress_bar(t_final: float, dt: float, desc: str):
+    """A tqdm bar over simulated time, shown once a run has taken :data:`PROGRESS_DELAY` s and only when
+    stderr is a terminal; yields the ``progress(k_done, T)`` callback of the loop."""
+    fmt = "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s simulated [{elapsed}<{remaining}]"
+    with tqdm(total=float(t_final), desc=desc, bar_format=fmt, disable=None, delay=PROGRESS_DELAY,
+              leave=False) as bar:
+        yield lambda k_done, T: bar.update(k_done * dt - bar.n)
+
+
+def simulate(p: Prepared, sim: Simulator, adaptive: bool, weights_every: int = 0, stop=None,
+             desc: str | None = None) -> tuple[Trajectory, float]:
+    """Simulate the scenario for every member, with or without the adaptive element; the trajectory and the
+    loop's wall time (s)."""
+    c = p.c
+    schedule = Schedule.of(p.blocks.scenario, p.dt, c["sim"]["t_final"], adaptive=adaptive)
+    bound = c["sim"]["divergence_bound"]
+    with progress_bar(c["sim"]["t_final"], p.dt, desc or c["name"]) as progress:
+        start = time.perf_counter()
+        traj = sim.run(schedule, p.blocks.n_members, c["sim"]["record_every"], weights_every, progress,
+                       math.inf if bound is None else float(bound), stop)
+    return traj, time.perf_counter() - start
+
+
+def write_checks(p: Prepared, record: RunRecord) -> None:
+    """The design checks to the log and ``checks.json``; a failed hard one stops the run when strict."""
+    checks = design(p)
+    save_json(record.run_dir / "checks.json", report(checks, p.c["checks"]["strict"]))
+    log.info("design checks of %s:\n%s", p.c["name"], table(checks))
+    for check in checks:
+        if check.status in ("warn", "FAIL"):
+            log.warning("design check %s: %s: %s", check.status, check.name, check.detail)
+    enforce(checks, p.c["checks"]["strict"])
+
+
+def run(cfg: DictConfig, record: RunRecord, hparams: dict | None = None) -> dict:
+    """Validate, check, simulate and write the run of ``cfg`` into ``record``'s directory; returns its
+    ``metrics.json``. ``hparams`` are the keys the run was given, for TensorBoard's HParams."""
+    p = prepare(cfg)
+    write_checks(p, record)
+    c, adaptive = p.c, p.c["adaptive"]["enabled"]
+    sinks = [instantiate(node, _convert_="all") for node in c["sinks"].values()]
+    every = [n for n in (s.snapshot_every(p.dt) for s in sinks) if n > 0]
+    with torch_threads(c, p.blocks.n_members):
+        sim = simulator(p)
+        traj, wall = simulate(p, sim, adaptive, min(every) if every and adaptive else 0, record.stop)
+        base = None
+        if adaptive and c["baseline"] and traj.status.count("diverged") < traj.batch and not record.stop():
+            base, _ = simulate(p, sim, False, stop=record.stop, desc=f"{c['name']} (linear controller alone)")
+    result = run_result(c, p.columns, traj, base, wall, p.blocks.scenario.phases)
+    if base is not None and "interrupted" in base.status:
+        base = None  # cut short: not written
+    windows = p.blocks.scenario.adaptive_windows if adaptive else []
+    finished = FinishedRun(record.run_dir, c["name"], p.dt, traj, base, result, c, hparams or {},
+                           p.blocks.scenario.phases, windows, p.blocks.scenario.linear_on)
+    for sink in sinks:
+        try:
+            finished.files += sink.write(finished)
+        except OSError as err:
+            result.update(status="failed", reason=describe_os_error(err))
+            break
+        except Exception as err:  # noqa: BLE001  a sink's bug fails the run, with the traceback in the log
+            log.exception("sink %s failed", type(sink).__name__)
+            result.update(status="failed", reason=f"{type(sink).__name__}: {type(err).__name__}: {err}".splitlines()[0])
+            break
+    record.finish(result)
+    return result

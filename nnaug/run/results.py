@@ -1,0 +1,79 @@
+"""What a finished run reports in ``metrics.json``, and its one-line summary.
+
+One run: its status, the loop's wall time, the final weight norm and per phase of the scenario the metrics
+of :func:`nnaug.metrics.run_metrics`, with the linear controller alone (``baseline``) and the ratio. A batch:
+the same for each member (``members``), the batch's status (:func:`nnaug.metrics.batch_status`), the best
+members (``best``), and at the top level the figures of the best member.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+from nnaug import metrics as M
+from nnaug.sim.trajectory import Trajectory
+
+__all__ = ["member_metrics", "run_result", "summary_pairs", "summary_line"]
+
+
+def member_metrics(traj: Trajectory, base: Trajectory | None, b: int, phases: dict, frequencies) -> dict:
+    """Member ``b``'s status and metrics, with and without the adaptive element when ``base`` is given."""
+    one = traj.member(b)
+    sig = one.signals
+    out = {"status": traj.status[b], "t_diverged": traj.t_diverged[b], "t_end": one.t_end,
+           "w_norm_final": float(sig["w_norm"][-1]) if len(sig["t"]) else math.nan,
+           "phases": M.run_metrics(sig, phases, frequencies)}
+    if base is not None:
+        out["baseline_status"] = base.status[b]
+        out["baseline"] = M.run_metrics(base.member(b).signals, phases, frequencies)
+        out["ratio"] = M.ratios(out["phases"], out["baseline"])
+    return out
+
+
+def run_result(c: Mapping, columns: dict[str, list], traj: Trajectory, base: Trajectory | None, wall: float,
+               phases: dict) -> dict:
+    """``metrics.json`` of a finished run (configuration ``c``, the batch ``columns``)."""
+    freqs = c["metrics"]["frequencies"]
+    head = {"experiment": c["name"], "loop_wall_s": wall, "summary": summary_pairs(c, phases)}
+    if traj.batch == 1:
+        one = member_metrics(traj, base, 0, phases, freqs)
+        if base is not None and base.status[0] == "interrupted":
+            one["status"] = "interrupted"
+        return {**head, **one}
+    members = [{"member": b, "values": {k: v[b] for k, v in columns.items()},
+                **member_metrics(traj, base, b, phases, freqs)} for b in range(traj.batch)]
+    statuses = traj.status + (["interrupted"] if base is not None and "interrupted" in base.status else [])
+    batch = c["batch"]
+    phase = batch["rank_phase"] or list(phases)[-1]
+    best = M.rank(members, batch["rank_by"], phase, batch["best"])
+    top = best[0]["member"] if best else next((m["member"] for m in members if m["status"] == "ok"), 0)
+    shown = {k: members[top][k] for k in ("t_diverged", "t_end", "w_norm_final", "phases", "baseline", "ratio")
+             if k in members[top]}
+    return {**head, "status": M.batch_status(statuses), "n_members": traj.batch,
+            "n_diverged": traj.status.count("diverged"), "member_shown": top, **shown, "best": best,
+            "members": members}
+
+
+def summary_pairs(c: Mapping, phases: dict) -> list[list[str]]:
+    """The (phase, metric) pairs that sum a run up: ``metrics.summary``, or rms(y - y_nom) over the last phase."""
+    return [list(p) for p in c["metrics"]["summary"]] or ([[list(phases)[-1], "rms_y_ynom"]] if phases else [])
+
+
+def summary_line(result: dict) -> str:
+    """One line: status, loop time, final weight norm and the summary metrics, with their ratio to the linear
+    controller alone when it was run; for a batch, its members' statuses and the member shown."""
+    t_div = result.get("t_diverged")
+    status = result["status"] if t_div is None else f"{result['status']} at t={t_div:g}s"
+    parts = [f"{result['experiment']}: status={status} loop={result.get('loop_wall_s', math.nan):.2f}s"]
+    if "n_members" in result:
+        parts[0] += (f" members={result['n_members']} ({result['n_diverged']} diverged), "
+                     f"member {result['member_shown']}:")
+    parts[0] += f" |W|={M.lookup(result, ('w_norm_final',)):.3g}"
+    for phase, metric in result.get("summary", []):
+        value = M.in_unit(M.lookup(result, ("phases", phase, metric)), metric)
+        text = f"{metric}[{phase}]={M.fmt(value, M.unit(metric))}"
+        if "ratio" in result:
+            text += f" ({M.fmt(M.lookup(result, ('ratio', phase, metric)), 'x')} vs linear alone)"
+        parts.append(text)
+    return " | ".join(parts)

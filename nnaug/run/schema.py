@@ -1,0 +1,281 @@
+"""Every configuration key, its rule and its meaning: the run's own keys here, each block's in its constructor.
+
+:data:`KEYS` lists the run's keys (``sim.dt``, ``batch.mode``, ...). A block group (``plant``, ``approximator``,
+...) takes the keys of the constructor its ``_target_`` names (:func:`nnaug.rules.parameters`), and the
+rules of their ``Annotated`` hints. :func:`check_config` refuses an unknown key, with or without ``+``,
+in one line that names it and the nearest valid key, and a value its rule does not allow.
+
+``python -m nnaug.run.schema`` prints the table of keys of ``docs/configuration.md``.
+"""
+
+from __future__ import annotations
+
+import difflib
+import inspect
+import re
+import sys
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from hydra.utils import get_object
+
+from nnaug.rules import (
+    BOOLEAN,
+    POSITIVE,
+    SEED,
+    STRING,
+    ConfigError,
+    Param,
+    Rule,
+    choice,
+    integer,
+    is_list,
+    list_of,
+    optional,
+    parameters,
+    refuse,
+    show,
+)
+
+__all__ = ["Key", "KEYS", "GROUPS", "INJECTED", "MAX_SAMPLES", "check_config", "target_params", "walk_targets",
+           "per_member_keys", "table"]
+
+#: most samples of one run, all members together (each is held in memory: ~0.3 kB a sample)
+MAX_SAMPLES = 10**7
+#: the block groups, in the order they are built; each is a ``_target_`` node
+GROUPS = ("plant", "model", "controller", "compensator", "spr", "features", "approximator", "update_law", "scenario")
+#: constructor arguments the app passes itself, by group
+INJECTED = {"approximator": ("n_eta",)}
+#: Hydra's own keys of a ``_target_`` node
+HYDRA_KEYS = ("_target_", "_convert_", "_recursive_", "_partial_", "_args_")
+
+
+@dataclass(frozen=True)
+class Key:
+    """One of the run's own keys: its rule and what it means (one line)."""
+
+    rule: Rule
+    doc: str
+    per_member: bool = False
+
+    def check(self, key: str, value: Any) -> None:
+        """The rule on ``value``, refused as ``key``."""
+        self.rule.check(key, value)
+
+
+def _device(x) -> bool:
+    try:
+        dev = torch.device(x)
+    except (RuntimeError, TypeError):
+        return False
+    return dev.type == "cpu" or (dev.type == "cuda" and torch.cuda.is_available()
+                                 and (dev.index or 0) < torch.cuda.device_count())
+
+
+MAPPING = Rule("must be a group of keys", lambda x: isinstance(x, Mapping))
+#: a bound that may be inf (no bound, as null)
+BOUND = Rule("must be a number > 0", lambda x: isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0)
+SUMMARY = Rule("must be a list of [phase, metric] pairs",
+               lambda x: is_list(x) and all(is_list(p) and len(p) == 2 and all(isinstance(s, str) for s in p)
+                                            for p in x))
+
+#: the run's own keys (a key of a block group is an argument of its target's constructor)
+KEYS: dict[str, Key] = {
+    "name": Key(STRING, "names the run directory; set by each experiment"),
+    "seed": Key(SEED, "seed of the approximator's random structure (RBF centres, V(0))", per_member=True),
+    "sim.dt": Key(POSITIVE, "sample time of the whole loop (s)"),
+    "sim.t_final": Key(POSITIVE, "length of the run (s)"),
+    "sim.dtype": Key(choice("float64", "float32"), "precision of the simulation"),
+    "sim.device": Key(Rule("must be cpu, or cuda[:i] where CUDA is available", _device), "cpu or cuda[:i]"),
+    "sim.threads": Key(optional(integer(0, 1024)),
+                       "torch threads; null: one below 512 members, every core from there; 0: torch's default"),
+    "sim.record_every": Key(integer(1, MAX_SAMPLES), "record every n-th sample (memory of large batches)"),
+    "sim.divergence_bound": Key(optional(BOUND), "a member diverges once a state or an adapted parameter "
+                                "exceeds this in magnitude (SI units); null: only NaN/Inf"),
+    "sim.engine": Key(choice("torchscript", "eager"), "how the per-sample work runs: torchscript (compiled where "
+                      "it can be) or eager (plain torch, the reference)"),
+    "batch.mode": Key(choice("grid", "zip"), "grid: every combination of batch.values; zip: the lists side by side"),
+    "batch.values": Key(MAPPING, "per-member values: key: a list, range(a, b[, step]), linspace(a, b, n) or "
+                        "logspace(a, b, n) (docs/batches.md)"),
+    "batch.rank_by": Key(STRING, "metric that ranks the members in metrics.json's best (smaller is better)"),
+    "batch.rank_phase": Key(optional(STRING), "phase of that metric; null: the scenario's last phase"),
+    "batch.best": Key(integer(0, MAX_SAMPLES), "members listed in best"),
+    "actuator.limit": Key(optional(POSITIVE), "control limit delta_0 (V) of the saturation delta = g(u) (eq. 33); "
+                          "null: none"),
+    "hedge.enabled": Key(BOOLEAN, "control hedging u_h = u - g(u) into the plant model (eqs. 36-37)"),
+    "adaptive.enabled": Key(BOOLEAN, "false: the linear controller alone, no u_ad at all"),
+    "adaptive.realign": Key(BOOLEAN, "at each switch-on of the element, the model state is set to the measured "
+                            "output at rest and the compensator and SPR filter to zero"),
+    "checks.strict": Key(BOOLEAN, "a failed hard design check stops the run (exit 2); false: reported, and it runs"),
+    "checks.r": Key(integer(1, 10), "relative degree r the design assumes (Assumption 1)"),
+    "baseline": Key(BOOLEAN, "with the element on, also run the linear controller alone, member by member"),
+    "metrics.frequencies": Key(list_of(POSITIVE), "rad/s: amplitude of y at each, per phase"),
+    "metrics.summary": Key(SUMMARY, "the [phase, metric] pairs of the run's summary line and TensorBoard "
+                           "hparams; []: rms_y_ynom over the last phase"),
+    "sinks": Key(MAPPING, "the outputs of a run, each a _target_ (docs/extending.md); ~sinks.<name> drops one"),
+}
+
+
+def _nearest(key: str, valid: list[str]) -> str:
+    close = difflib.get_close_matches(key, valid, n=1, cutoff=0.5)
+    return f"; did you mean {close[0]}?" if close else ""
+
+
+def _unknown(key: str, valid: list[str], where: str) -> ConfigError:
+    return ConfigError(f"{key}: unknown key{_nearest(key, valid)} ({where})")
+
+
+def target_params(path: str, node: Mapping) -> tuple[Any, dict[str, Param], bool]:
+    """The object a ``_target_`` node names, its constructor's arguments and whether it takes any keyword;
+    refused in one line when it cannot be imported."""
+    target = node.get("_target_")
+    if not isinstance(target, str) or "." not in target:
+        raise refuse(f"{path}._target_", target, "must be the dotted path of a class or function")
+    try:
+        obj = get_object(target)
+    except Exception as err:  # noqa: BLE001  whatever the import raises
+        cause = err.__cause__ or err
+        raise ConfigError(f"{path}._target_={target!r}: cannot be imported ({type(cause).__name__}: "
+                          f"{str(cause).splitlines()[0] if str(cause) else ''})") from None
+    if not callable(obj):
+        raise refuse(f"{path}._target_", target, "must name a class or function")
+    params, var_kw = parameters(obj)
+    return obj, params, var_kw
+
+
+def _is_target(x) -> bool:
+    return isinstance(x, Mapping) and "_target_" in x
+
+
+def walk_targets(path: str, node: Mapping) -> Iterator[tuple[str, Mapping]]:
+    """Every ``_target_`` node at or below ``node``, with its dotted path, outermost first."""
+    if _is_target(node):
+        yield path, node
+    for k, v in node.items():
+        if isinstance(v, Mapping):
+            yield from walk_targets(f"{path}.{k}", v)
+        elif is_list(v):
+            for i, item in enumerate(v):
+                if isinstance(item, Mapping):
+                    yield from walk_targets(f"{path}.{k}.{i}", item)
+
+
+def check_target(path: str, node: Mapping, injected: tuple[str, ...] = ()) -> None:
+    """The keys and values of one ``_target_`` node against its constructor (not below it)."""
+    obj, params, var_kw = target_params(path, node)
+    name = getattr(obj, "__qualname__", str(obj))
+    for key, value in node.items():
+        if key in HYDRA_KEYS:
+            continue
+        if key in injected:
+            raise ConfigError(f"{path}.{key}: set by nnaug itself; remove it")
+        if key not in params and not var_kw:
+            valid = [f"{path}.{k}" for k in params if k not in injected]
+            raise _unknown(f"{path}.{key}", valid, f"the keys of {name}: {', '.join(params) or 'none'}")
+        if key in params and not _is_target(value):
+            params[key].check(f"{path}.{key}", value)
+    for key, p in params.items():
+        if p.required and key not in node and key not in injected:
+            raise ConfigError(f"{path}.{key}: missing; {name} needs it")
+
+
+def _check_app(c: Mapping) -> None:
+    """The run's own keys: each known and allowed by its rule, the required ones present."""
+    groups = {key.split(".")[0] for key in KEYS} | set(GROUPS)
+    for top, value in c.items():
+        if top not in groups:
+            raise _unknown(top, sorted(groups | set(KEYS)), "a key of the run or a block group")
+    for key, spec in KEYS.items():
+        head, _, tail = key.partition(".")
+        node = c.get(head) if tail else c
+        if not isinstance(node, Mapping) or (tail or head) not in node:
+            raise ConfigError(f"{key}: missing; it {spec.rule.allowed}")
+        spec.rule.check(key, node[tail or head])
+    for head in {key.split(".")[0] for key in KEYS if "." in key}:
+        valid = [key for key in KEYS if key.startswith(head + ".")]
+        for sub in c[head]:
+            if f"{head}.{sub}" not in KEYS:
+                raise _unknown(f"{head}.{sub}", valid, f"the keys of {head}: {', '.join(valid)}")
+
+
+def check_config(c: Mapping) -> None:
+    """Refuse (:class:`ConfigError`, one line) an unknown key or a value its rule does not allow, in the
+    resolved configuration ``c``: the run's keys, every block group and every sink."""
+    _check_app(c)
+    nodes = [(group, c.get(group)) for group in GROUPS] + [(f"sinks.{k}", v) for k, v in c["sinks"].items()]
+    for path, node in nodes:
+        if not _is_target(node):
+            raise ConfigError(f"{path}: missing or not a _target_ node (a group of keys with _target_)")
+        group = path.split(".")[0]
+        for sub_path, sub in walk_targets(path, node):
+            check_target(sub_path, sub, INJECTED.get(group, ()) if sub_path == path else ())
+
+
+def per_member_keys(c: Mapping) -> dict[str, Param | Key]:
+    """The keys that may differ between batch members in configuration ``c``: the run's own and, for each
+    block group, the per-member arguments of its target."""
+    out: dict[str, Param | Key] = {k: v for k, v in KEYS.items() if v.per_member}
+    for group in GROUPS:
+        node = c.get(group)
+        if _is_target(node):
+            _, params, _ = target_params(group, node)
+            out.update({f"{group}.{k}": p for k, p in params.items() if p.per_member})
+    return out
+
+
+# ------------------------------------------------------------------------------ the table of the docs
+
+def _numpydoc(obj) -> dict[str, str]:
+    """``name -> first sentence`` of the Parameters section of a numpydoc docstring."""
+    doc = inspect.getdoc(obj) or ""
+    section = re.search(r"Parameters\n-+\n(.*?)(\n\n[A-Z][a-z]+\n-+\n|\Z)", doc, re.S)
+    out = {}
+    if section:
+        for m in re.finditer(r"^(\w[\w, ]*) :[^\n]*\n((?:    .*\n?)+)", section.group(1), re.M):
+            text = " ".join(line.strip() for line in m.group(2).splitlines())
+            for name in m.group(1).split(","):
+                out[name.strip()] = text.split(". ")[0].rstrip(".")
+    return out
+
+
+def _md(text: str) -> str:
+    """numpydoc/reST inline markup as markdown: roles and double back-quotes as code."""
+    text = re.sub(r":(?:math|func|class|meth|mod|data|attr):`~?([^`]*)`", r"`\1`", text)
+    return text.replace("``", "`").replace("|", "\\|")
+
+
+def _cell(x) -> str:
+    return show(x).replace("|", "\\|")
+
+
+def table(defaults: Mapping, options: Mapping[str, Mapping]) -> str:
+    """The markdown table of every key: the run's (:data:`KEYS`, defaults from the resolved ``defaults``)
+    and those of each block group option (``options[group][option]``: its resolved YAML)."""
+    lines = ["| key | default | per member | meaning |", "|---|---|---|---|"]
+    for key, spec in KEYS.items():
+        head, _, tail = key.partition(".")
+        value = defaults.get(head, {}).get(tail) if tail else defaults.get(head)
+        shown = "(see below)" if key == "sinks" else f"`{_cell(value)}`"
+        lines.append(f"| `{key}` | {shown} | {'yes' if spec.per_member else ''} | {_md(spec.doc)} |")
+    for group, by_option in options.items():
+        for option, node in by_option.items():
+            obj, params, _ = target_params(group, node)
+            docs, prefix = _numpydoc(obj), f"{group}.{option}" if group == "sinks" else group
+            title = _md((inspect.getdoc(obj) or "").split("\n\n")[0].replace("\n", " "))
+            lines.append(f"| **`{group}={option}`** | `{node['_target_']}` | | {title} |")
+            for name, p in params.items():
+                if name in INJECTED.get(group, ()) or (p.required and name not in node):
+                    continue
+                value = node.get(name, p.default)
+                shown = "(a block)" if _is_target(value) else f"`{_cell(value)}`"
+                per = "yes" if p.per_member else ""
+                lines.append(f"| `{prefix}.{name}` | {shown} | {per} | {_md(docs.get(name, ''))} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    from nnaug.run.config import default_options
+
+    sys.stdout.write(table(*default_options()))

@@ -1,0 +1,48 @@
+"""The paper-style figures of a run as PNG files (:mod:`nnaug.figures`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+from nnaug.atomic import save_bytes
+from nnaug.rules import checked, integer
+from nnaug.sinks import FinishedRun, Sink
+
+__all__ = ["Plots"]
+
+
+class Plots(Sink):
+    """``plots/response.png`` (y with and without the adaptive element against y_c and y_nom, and the control;
+    with saturation also y_m, delta and u_h) and ``plots/error.png`` (the running rms of y - y_nom and of the
+    model error, and the weight norm), of the run or of a batch's best member, written atomically.
+
+    Parameters
+    ----------
+    dpi : int
+        Resolution of the PNG files.
+    """
+
+    @checked
+    def __init__(self, dpi: Annotated[int, integer(20, 600)] = 100):
+        self.dpi = int(dpi)
+
+    def title(self, run: FinishedRun, base) -> str:
+        what = ("with and without the adaptive element" if base is not None else "with the adaptive element"
+                if run.adaptive_windows else "linear controller alone (adaptive element off)")
+        member = f" (member {run.result['member_shown']})" if "member_shown" in run.result else ""
+        return f"{run.name}{member}: {what}"
+
+    def write(self, run: FinishedRun) -> list[Path]:
+        from nnaug.figures import error_figure, png, response_figure
+
+        traj, base = run.shown()
+        if len(traj.signals["t"]) < 2:
+            return []
+        sig, bsig = traj.signals, None if base is None else base.signals
+        out = []
+        for name, figure in (("response", response_figure), ("error", error_figure)):
+            out.append(run.run_dir / "plots" / f"{name}.png")
+            fig = figure(sig, bsig, self.title(run, base), run.adaptive_windows, run.linear_on)
+            save_bytes(out[-1], png(fig, self.dpi))
+        return out
