@@ -13,30 +13,31 @@ import sys
 import tempfile
 import time
 
-import torch
-from hydra import compose, initialize_config_dir
+from common import build, window
 
-from nnaug.app import build_loop, config_dir, simulate, torch_threads
+from nnaug.run.pipeline import torch_threads
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--no-command", action="store_true", help="skip timing the whole nnaug command")
-    parser.add_argument("--script", type=int, default=1, help="1: TorchScript stepper, 0: plain Python")
+    parser.add_argument("--engine", default="torchscript", help="sim.engine of the loop")
     args = parser.parse_args()
 
-    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
-        cfg = compose("config", overrides=["experiment=fig7"])
-    torch.set_num_threads(torch_threads(cfg, 1))
-    loop = build_loop(cfg)
-    loop.script = bool(args.script)
-    steps = round(cfg.sim.t_final / cfg.sim.dt)
-    for adaptive in (True, False):
-        walls = [simulate(cfg, loop, adaptive=adaptive)[1] for _ in range(args.repeat)]
-        print(json.dumps({"bench": "fig7_loop", "adaptive": adaptive, "script": bool(args.script), "steps": steps,
-                          "loop_s_median": statistics.median(walls), "loop_s_min": min(walls), "loop_s_first": walls[0],
-                          "us_per_step": 1e6 * statistics.median(walls) / steps}))
+    p, sim = build([f"sim.engine={args.engine}"])
+    with torch_threads(p.c, 1):
+        for adaptive in (True, False):
+            schedule = window(p, adaptive=adaptive)
+            walls = []
+            for _ in range(args.repeat):
+                start = time.perf_counter()
+                sim.run(schedule)
+                walls.append(time.perf_counter() - start)
+            steps = len(schedule.t)
+            print(json.dumps({"bench": "fig7_loop", "adaptive": adaptive, "engine": args.engine, "steps": steps,
+                              "loop_s_median": statistics.median(walls), "loop_s_min": min(walls),
+                              "loop_s_first": walls[0], "us_per_step": 1e6 * statistics.median(walls) / steps}))
     if not args.no_command:
         walls = []
         for _ in range(args.repeat):

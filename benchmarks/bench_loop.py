@@ -26,53 +26,45 @@ import sys
 import time
 
 import torch
-from hydra import compose, initialize_config_dir
-from hydra.utils import instantiate
+from common import build, window
 
-from nnaug.app import DTYPES, build_loop, config_dir, torch_threads
-from nnaug.batch import apply
+from nnaug.run.pipeline import DTYPES, torch_threads
 
 MATMULS = ("aten::mm", "aten::addmm", "aten::addmm_", "aten::bmm", "aten::baddbmm", "aten::baddbmm_")
 
 
-def measure(batch: int, steps: int, dtype: str, device: str, vary: str, record_every: int, script: bool,
+def measure(batch: int, steps: int, dtype: str, device: str, vary: str, record_every: int, engine: str,
             t0: float = 0.0, profile: int = 0, threads: int = 0, weights_every: int = 0) -> list[dict]:
-    overrides = ["experiment=fig7", f"sim.dtype={dtype}", f"sim.device={device}"]
-    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
-        cfg = compose("config", overrides=overrides)
-    columns = {"update_law.gamma": [50.0 + 100.0 * b / max(batch - 1, 1) for b in range(batch)]} if vary == "gamma" \
-        else {"seed": list(range(batch))} if vary == "seed" else {}
-    cfg = apply(cfg, columns)
-    torch.set_num_threads(threads or torch_threads(cfg, batch) or torch.get_num_threads())
-    loop = build_loop(cfg)
-    loop.script = script
-    scenario = instantiate(cfg.scenario)
-    k0 = round(t0 / cfg.sim.dt)
-    t = scenario.grid(cfg.sim.dt, cfg.sim.t_final)[k0:k0 + steps]
-    s = scenario.signals(t)
+    overrides = [f"sim.dtype={dtype}", f"sim.device={device}", f"sim.engine={engine}",
+                 f"sim.threads={threads or 'null'}", f"sim.record_every={record_every}",
+                 f"sim.t_final={t0 + steps * 1e-3:.6g}"]
+    p, sim = build(overrides, batch, vary)
+    schedule = window(p, t0, steps)
+
     def run():
         if device == "cuda":
             torch.cuda.synchronize()
         start = time.perf_counter()
-        traj = loop.run(t, s["y_c"], s["V_d"], s["linear_on"], s["adaptive_on"], batch=batch,
-                        record_every=record_every, weights_every=weights_every)
+        traj = sim.run(schedule, batch, record_every, weights_every)
         if device == "cuda":
             torch.cuda.synchronize()
         return traj, time.perf_counter() - start
 
-    traj, wall = run()
-    out = {"bench": "loop", "batch": batch, "steps": len(t), "dtype": dtype, "device": device, "vary": vary,
-           "record_every": record_every, "weights_every": weights_every, "script": script, "t0": t0, "wall_s": round(wall, 4),
-           "config_steps_per_s": round(batch * len(t) / wall), "us_per_step": round(1e6 * wall / len(t), 2),
-           "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-           "status_ok": traj.status.count("ok"), "threads": torch.get_num_threads()}
-    if device == "cuda":
-        out["peak_cuda_mb"] = round(torch.cuda.max_memory_allocated() / 2**20, 1)
-    if not profile:
-        return [out]
-    with torch.profiler.profile(record_shapes=True) as prof:
-        run()
-    return [out, *profile_lines(prof, batch, len(t), profile)]
+    with torch_threads(p.c, batch):
+        traj, wall = run()
+        out = {"bench": "loop", "batch": batch, "steps": len(schedule.t), "dtype": dtype, "device": device,
+               "vary": vary, "record_every": record_every, "weights_every": weights_every, "engine": engine, "t0": t0,
+               "wall_s": round(wall, 4), "config_steps_per_s": round(batch * len(schedule.t) / wall),
+               "us_per_step": round(1e6 * wall / len(schedule.t), 2),
+               "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+               "status_ok": traj.status.count("ok"), "threads": torch.get_num_threads()}
+        if device == "cuda":
+            out["peak_cuda_mb"] = round(torch.cuda.max_memory_allocated() / 2**20, 1)
+        if not profile:
+            return [out]
+        with torch.profiler.profile(record_shapes=True) as prof:
+            run()
+    return [out, *profile_lines(prof, batch, len(schedule.t), profile)]
 
 
 def matmul_flops(shapes: list[list[int]]) -> int:
@@ -109,7 +101,7 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--vary", choices=["gamma", "seed", "none"], default="gamma")
     parser.add_argument("--record-every", type=int, default=10)
-    parser.add_argument("--script", type=int, default=1, help="1: TorchScript stepper, 0: plain Python")
+    parser.add_argument("--engine", default="torchscript", help="sim.engine of the loop")
     parser.add_argument("--t0", type=float, default=0.0, help="start at this time of fig7 (14: adaptive on)")
     parser.add_argument("--table", action="store_true", help="the README's scaling table, one process a point")
     parser.add_argument("--batches", default="1,16,256,1024,4096")
@@ -119,14 +111,14 @@ def main() -> None:
     args = parser.parse_args()
     if not args.table:
         for line in measure(args.batch, args.steps, args.dtype, args.device, args.vary, args.record_every,
-                            bool(args.script), args.t0, args.profile, args.threads, args.weights_every):
+                            args.engine, args.t0, args.profile, args.threads, args.weights_every):
             print(json.dumps(line), flush=True)
         return
     for dtype in ("float32", "float64"):
         for batch in (int(b) for b in args.batches.split(",")):
             cmd = [sys.executable, __file__, "--batch", str(batch), "--steps", str(args.steps), "--dtype", dtype,
                    "--device", args.device, "--vary", args.vary, "--record-every", str(args.record_every),
-                   "--t0", str(args.t0)]
+                   "--t0", str(args.t0), "--engine", args.engine]
             subprocess.run(cmd, check=True)
 
 

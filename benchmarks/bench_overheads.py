@@ -10,7 +10,7 @@
 - ``single_member``: µs a call, compiled by TorchScript, of each choice the stepper makes for one
   member (``chosen``) against the form it replaced (``replaced``).
 - ``crc``: ms for the masked CRC-32C of one 60 kB record (an image) and of 4500 records of 300 bytes
-  (a run's scalars), numpy-vectorised against TensorBoard's function (``nnaug.tblog.LONG_RECORD``).
+  (a run's scalars), numpy-vectorised against TensorBoard's function (``nnaug.sinks.tensorboard.LONG_RECORD``).
 """
 
 import argparse
@@ -22,7 +22,7 @@ import torch
 from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c as tb_masked_crc32c
 
 from nnaug.approximators import output_layer
-from nnaug.tblog import _masked_crc32c_short
+from nnaug.sinks.tensorboard import _masked_crc32c_short
 from nnaug.update_laws import SigmaModification
 
 

@@ -16,24 +16,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from hydra import compose, initialize_config_dir
-from hydra.utils import instantiate
-
-from nnaug.app import build_loop, config_dir
+from common import build, window
 
 
 def agreement(steps: int, device: str) -> dict:
     """Max |y_device - y_cpu| over a short fig7 run of 8 members with different gains, float64."""
-    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
-        ys = {}
-        for name in ("cpu", device):
-            cfg = compose("config", overrides=["experiment=fig7", f"sim.device={name}",
-                                               "update_law.gamma=[25,50,75,100,125,150,175,200]"])
-            loop = build_loop(cfg)
-            scenario = instantiate(cfg.scenario)
-            t = scenario.grid(cfg.sim.dt, cfg.sim.t_final)[:steps]
-            s = scenario.signals(t)
-            ys[name] = loop.run(t, s["y_c"], s["V_d"], s["linear_on"], s["adaptive_on"], batch=8).signals["y"]
+    ys = {}
+    for name in ("cpu", device):
+        p, sim = build([f"sim.device={name}"], batch=8)
+        ys[name] = sim.run(window(p, 0.0, steps), 8).signals["y"]
     name = torch.cuda.get_device_name() if device == "cuda" else device
     return {"bench": "gpu_agreement", "steps": steps, "device": device, "device_name": name,
             "max_abs_dy": float(np.abs(ys[device] - ys["cpu"]).max())}

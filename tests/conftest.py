@@ -1,7 +1,6 @@
 """Fixtures shared by the test modules; the helpers themselves are in helpers.py."""
 
 import pytest
-
 from helpers import hydra_compose
 
 

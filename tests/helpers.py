@@ -19,8 +19,8 @@ import torch
 from nnaug.approximators import GaussianRBF
 from nnaug.features import DelayedIO
 from nnaug.linear import error_compensator, lead_controller, plant_model, spr_filter
-from nnaug.loop import AugmentedLoop
 from nnaug.plant import TorsionalPendulum
+from nnaug.sim.driver import Schedule, Simulator
 from nnaug.update_laws import SigmaModification
 
 DT = 1e-3
@@ -33,20 +33,22 @@ LEAD_FIG7 = dict(K1=1.853, a1=8.0, b1=0.1786)  # omega_n = 5 on the model
 
 
 def make_loop(plant=None, controller=None, model=None, compensator=None, spr=None, features=None,
-              approximator=None, update_law=None, dt=DT, realign=True, seed=0) -> AugmentedLoop:
-    """An :class:`AugmentedLoop` of the paper's collocated design, any block replaceable."""
+              approximator=None, update_law=None, dt=DT, realign=True, seed=0, limit=None, hedge=False,
+              engine="torchscript") -> Simulator:
+    """A :class:`Simulator` of the paper's collocated design, any block replaceable; ``plant`` one plant or a
+    list of one per member."""
     features = features or DelayedIO()
-    return AugmentedLoop(
-        plant=plant or TorsionalPendulum(),
-        model=model or plant_model(),
-        controller=controller or lead_controller(**LEAD_FIG7),
-        compensator=compensator or error_compensator(),
-        spr=spr or spr_filter(),
-        features=features,
-        approximator=approximator or GaussianRBF(features.n_eta, seed=seed),
-        update_law=update_law or SigmaModification(),
-        dt=dt,
-        realign=realign,
+    plant = plant or TorsionalPendulum()
+    return Simulator.of_blocks(
+        plant if isinstance(plant, list) else [plant],
+        model or plant_model(),
+        controller or lead_controller(**LEAD_FIG7),
+        compensator or error_compensator(),
+        spr or spr_filter(),
+        features,
+        approximator or GaussianRBF(features.n_eta(dt), seed=seed),
+        update_law or SigmaModification(),
+        dt, realign, limit, hedge, engine,
     )
 
 
@@ -67,7 +69,8 @@ def run(loop, t, y_c, V_d=None, linear=True, adaptive=False, batch=1, record_eve
     """Run the loop; returns ``(signals, trajectory)``, the signals of member 0 as (T,) if ``squeeze``."""
     V_d = torch.zeros_like(t) if V_d is None else V_d
     lin, ad = schedule(t, linear, adaptive)
-    traj = loop.run(t, y_c, V_d, lin, ad, batch=batch, record_every=record_every, weights_every=weights_every)
+    traj = loop.run(Schedule(t, y_c, V_d, lin, ad), batch=batch, record_every=record_every,
+                    weights_every=weights_every)
     if not squeeze:
         return traj.signals, traj
     return {k: (v[0] if v.ndim == 2 else v) for k, v in traj.signals.items()}, traj
@@ -110,9 +113,10 @@ def hydra_compose(overrides=(), config_name="config"):
     """Hydra's compose API on the package's configs; yields the composed config."""
     from hydra import compose, initialize_config_dir
 
-    import nnaug.app  # registers the ${deg:...} resolver
+    from nnaug.run.config import config_dir, register_resolvers
 
-    with initialize_config_dir(config_dir=nnaug.app.config_dir(), version_base="1.3"):
+    register_resolvers()
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
         yield compose(config_name=config_name, overrides=list(overrides))
 
 
@@ -147,7 +151,8 @@ def naive_rbf(centers: np.ndarray, width: float):
 
 
 def naive_single_hidden_layer(activation: str = "sigmoid", slope: float = 1.0, bias_unit: float = 1.0):
-    """eta -> (nu, [rho_W, rho_V]) of W^T sigma(V^T eta), with rho_W = sigma - sigma' V^T eta, rho_V = eta (W^T sigma')."""
+    """eta -> (nu, [rho_W, rho_V]) of W^T sigma(V^T eta), with rho_W = sigma - sigma' V^T eta,
+    rho_V = eta (W^T sigma')."""
     def forward(eta, params):
         W, V = params
         z = eta @ V
@@ -249,7 +254,7 @@ def rebuild_adaptive_path(sig, eta, on, forward, law, params0, spr_T=(1.0, 1.0),
 
 
 #: console scripts and the function each runs (pyproject.toml)
-SCRIPTS = {"nnaug": "nnaug.app:main", "nnaug-check": "nnaug.app:check", "nnaug-reproduce": "nnaug.reproduce:main"}
+SCRIPTS = {"nnaug": "nnaug.cli:main", "nnaug-check": "nnaug.cli:check", "nnaug-reproduce": "nnaug.reproduce:main"}
 
 
 def console_script(name: str = "nnaug") -> list[str]:

@@ -3,7 +3,7 @@
 ``CosineFeatures`` compiles with TorchScript (the loop runs it at full speed); ``QuadraticFeatures``
 indexes with numpy arrays in ``forward``, which TorchScript cannot compile, so the loop runs it as
 plain Python (with a warning). The loop hands both the features ``eta`` (B, n_eta); the app passes
-``n_eta`` to the constructor (``instantiate(cfg.approximator, n_eta=features.n_eta)``).
+``n_eta`` to the constructor (``instantiate(cfg.approximator, n_eta=features.n_eta(dt))``).
 
 Selected with ``tests/`` on PYTHONPATH, either from the command line::
 

@@ -8,9 +8,22 @@ import math
 import numpy as np
 import pytest
 import torch
+from helpers import (
+    DT,
+    LEAD_FIG7,
+    eta_from_signals,
+    grid,
+    make_loop,
+    naive_e_mod,
+    naive_projection,
+    naive_rbf,
+    naive_sigma_mod,
+    naive_single_hidden_layer,
+    rebuild_adaptive_path,
+    run,
+    square_wave,
+)
 
-from helpers import (LEAD_FIG7, eta_from_signals, grid, make_loop, naive_e_mod, naive_projection, naive_rbf,
-                     naive_sigma_mod, naive_single_hidden_layer, rebuild_adaptive_path, run, square_wave)
 from nnaug.approximators import GaussianRBF, SingleHiddenLayer
 from nnaug.features import DelayedIO
 from nnaug.linear import lead_controller
@@ -45,8 +58,8 @@ def fig7_like(approx, law, dtype=torch.float64, weights_every=0):
                      controller=lead_controller(**LEAD_FIG7)).to(dtype)
     t = grid(T_FINAL)
     V_d = 0.4 * (torch.sin(t) + torch.sin(3 * t) + torch.sin(15.7 * t) + torch.sin(27.7 * t))
-    sig, traj = run(loop, t, square_wave(t, math.radians(20), math.radians(-20), 2.0), V_d, adaptive=lambda t: t >= T_ON,
-                    weights_every=weights_every)
+    y_c = square_wave(t, math.radians(20), math.radians(-20), 2.0)
+    sig, traj = run(loop, t, y_c, V_d, adaptive=lambda t: t >= T_ON, weights_every=weights_every)
     return sig, traj, t.numpy() >= T_ON
 
 
@@ -56,9 +69,9 @@ def test_law_with_approximator_through_the_loop(approx_name, law_name, caplog):
     """Finite signals, the element active, the stepper compiled, and nu_ad, ||W|| and the snapshots
     of every parameter equal to the equations rebuilt from the recorded signals (exact up to rounding)."""
     features = DelayedIO()
-    approx = approximator(approx_name, features.n_eta)
+    approx = approximator(approx_name, features.n_eta(DT))
     make_law, make_naive = LAWS[law_name]
-    with caplog.at_level(logging.WARNING, logger="nnaug.loop"):
+    with caplog.at_level(logging.WARNING, logger="nnaug.sim.engines"):
         sig, traj, on = fig7_like(approx, make_law(), weights_every=SNAPSHOT_EVERY)
     assert not [r for r in caplog.records if "uncompiled" in r.getMessage()]  # the TorchScript path ran
     assert traj.status == ["ok"]
@@ -84,7 +97,7 @@ def test_late_switch_ons_see_the_whole_feature_window():
     equal the equations with every lagged sample in eta."""
     features = DelayedIO()
     assert (features.n_y - 1) * features.delay == pytest.approx(0.5)  # the oldest y in eta
-    approx = GaussianRBF(features.n_eta, seed=2)
+    approx = GaussianRBF(features.n_eta(DT), seed=2)
     loop = make_loop(features=features, approximator=approx, update_law=SigmaModification(gamma=100.0, sigma=0.5),
                      controller=lead_controller(**LEAD_FIG7))
     t = grid(T_FINAL)
@@ -109,7 +122,7 @@ def test_tight_projection_bound_binds_and_holds(approx_name):
     [w_max / sqrt(1 + eps), w_max] and never exceeds w_max; the run still matches the equations."""
     w_max = 0.05
     features = DelayedIO()
-    approx = approximator(approx_name, features.n_eta)
+    approx = approximator(approx_name, features.n_eta(DT))
     sig, traj, on = fig7_like(approx, Projection(gamma=100.0, w_max=w_max))
     assert traj.status == ["ok"] and np.isfinite(sig["y"]).all()
     w = sig["w_norm"]
@@ -125,7 +138,7 @@ def test_tight_projection_bound_binds_and_holds(approx_name):
 
 def test_tight_projection_bound_in_float32():
     w_max = 0.05
-    sig, traj, _ = fig7_like(GaussianRBF(DelayedIO().n_eta, seed=2), Projection(gamma=100.0, w_max=w_max),
+    sig, traj, _ = fig7_like(GaussianRBF(DelayedIO().n_eta(DT), seed=2), Projection(gamma=100.0, w_max=w_max),
                              dtype=torch.float32)
     assert traj.status == ["ok"] and sig["w_norm"].dtype == np.float32
     assert sig["w_norm"].max() > w_max / math.sqrt(1.1)

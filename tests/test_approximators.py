@@ -186,7 +186,7 @@ def test_shl_initial_parameters():
     """W(0) = 0; V(0) uniform on [-init_scale, init_scale], seeded; one seed per member gives each member
     its own V(0), equal to that seed's single-member V(0)."""
     seeds = [0, 1, 2]
-    shl = SingleHiddenLayer(12, n_hidden=10, init_scale=0.3, seed=seeds)
+    shl = SingleHiddenLayer.stack([SingleHiddenLayer(12, n_hidden=10, init_scale=0.3, seed=s) for s in seeds])
     assert shl.members == 3
     W, V = shl.init_params(3, torch.float64, "cpu")
     assert W.shape == (3, 11) and V.shape == (3, 12, 10)

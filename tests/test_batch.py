@@ -5,16 +5,24 @@ import os
 
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_dir
+import torch
+from helpers import hydra_compose
 
-from nnaug import batch
-from nnaug.app import ALL_CORES_FROM, build_loop, config_dir, run, simulate, torch_threads
+from nnaug.run import batch, pipeline
+from nnaug.run.config import resolve
+from nnaug.run.pipeline import ALL_CORES_FROM, prepare, simulate, simulator, torch_threads
+from nnaug.run.status import RunRecord
 
 
 def _cfg(*overrides):
-    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
-        return compose("config", overrides=["experiment=fig7", "sim.t_final=2.0", "scenario.linear_on=0.0",
-                                            "scenario.adaptive_windows=[[0.5,100]]", *overrides])
+    with hydra_compose(["experiment=fig7", "sim.t_final=2.0", "scenario.linear_on=0.0",
+                        "scenario.adaptive_windows=[[0.5,100]]", *overrides]) as cfg:
+        return cfg
+
+
+def expand(cfg):
+    """The number of members and each per-member key's values, of the composed ``cfg``."""
+    return batch.expand(resolve(cfg))
 
 
 @pytest.mark.parametrize("spec, values", [
@@ -36,16 +44,16 @@ def test_parse_values_refuses_bad_specs(spec):
 
 def test_grid_and_zip():
     cfg = _cfg("+batch.values={update_law.gamma: [50, 100, 200], seed: [0, 1]}")
-    n, cols = batch.members(cfg)
+    n, cols = expand(cfg)
     assert n == 6
     assert list(zip(cols["update_law.gamma"], cols["seed"])) == [(50, 0), (50, 1), (100, 0), (100, 1), (200, 0),
                                                                   (200, 1)]
-    n, cols = batch.members(_cfg("batch.mode=zip", "+batch.values={update_law.gamma: [50, 100], seed: [3, 4]}"))
+    n, cols = expand(_cfg("batch.mode=zip", "+batch.values={update_law.gamma: [50, 100], seed: [3, 4]}"))
     assert n == 2 and cols == {"update_law.gamma": [50, 100], "seed": [3, 4]}
     with pytest.raises(ValueError, match="different lengths"):
-        batch.members(_cfg("batch.mode=zip", "+batch.values={update_law.gamma: [50, 100], seed: [3]}"))
-    with pytest.raises(ValueError, match="batch.values.controller.K1: not a per-member parameter"):
-        batch.members(_cfg("+batch.values={controller.K1: [1, 2]}"))
+        expand(_cfg("batch.mode=zip", "+batch.values={update_law.gamma: [50, 100], seed: [3]}"))
+    with pytest.raises(ValueError, match="batch.values.controller.K1: not a per-member key"):
+        expand(_cfg("+batch.values={controller.K1: [1, 2]}"))
 
 
 def test_batch_of_8_gains_equals_the_8_runs():
@@ -54,15 +62,16 @@ def test_batch_of_8_gains_equals_the_8_runs():
     coulomb, gain = [0.001 * i for i in range(8)], [0.5 + 0.25 * i for i in range(8)]
     values = {"update_law.gamma": gammas, "update_law.sigma": sigmas, "plant.coulomb": coulomb,
               "plant.stiction": [c + 0.002 for c in coulomb], "approximator.width": [2.0 + 0.1 * i for i in range(8)],
-              "disturbance_gain": gain}
+              "scenario.disturbance_gain": gain}
     cfg = _cfg("batch.mode=zip", "+batch.values=" + json.dumps(values).replace('"', ""))
-    n, cols = batch.members(cfg)
-    bcfg = batch.apply(cfg, cols, n)
-    traj, _ = simulate(bcfg, build_loop(bcfg), adaptive=True, columns=cols)
+    p = prepare(cfg)
+    assert p.blocks.n_members == 8 and len(set(map(id, p.blocks.plants))) == 8  # an ensemble of plants
+    traj, _ = simulate(p, simulator(p), adaptive=True)
     assert traj.status == ["ok"] * 8
     for b in range(8):
-        one = _cfg(*(f"{k}={v[b]}" for k, v in cols.items() if k != "disturbance_gain"))
-        single, _ = simulate(one, build_loop(one), adaptive=True, columns={"disturbance_gain": [gain[b]]})
+        # ++: scenario.disturbance_gain is a constructor default, no key of the YAML file
+        one = prepare(_cfg(*(f"++{k}={v[b]}" for k, v in p.columns.items())))
+        single, _ = simulate(one, simulator(one), adaptive=True)
         for key in ("y", "u", "w_norm", "y_m"):
             np.testing.assert_allclose(traj.signals[key][b], single.signals[key][0], rtol=1e-9, atol=1e-12,
                                        err_msg=f"{key}[{b}]")
@@ -72,14 +81,16 @@ def test_batch_of_8_gains_equals_the_8_runs():
 def test_batched_run_writes_per_member_metrics_and_the_best(tmp_path):
     cfg = _cfg("sim.record_every=10", "+batch.values={update_law.gamma: [1e12, 50, 100]}",
                "update_law.integrator=euler", "scenario.phases={last_8s: [1.0, 2.0]}")
-    result = run(cfg, tmp_path)
+    with RunRecord(tmp_path, cfg.name) as record:
+        result = pipeline.run(cfg, record)
     saved = json.loads((tmp_path / "metrics.json").read_text())
-    assert saved["batch"] == 3 and [m["status"] for m in saved["members"]] == ["diverged", "ok", "ok"]
+    assert saved["n_members"] == 3 and [m["status"] for m in saved["members"]] == ["diverged", "ok", "ok"]
+    assert saved["status"] == "partly_diverged"  # the others ran on to the end
     assert saved["n_diverged"] == 1 and saved["members"][0]["t_diverged"] is not None
     best = saved["best"]
     rank = {b: saved["members"][b]["phases"]["last_8s"]["rms_y_ynom"] for b in (1, 2)}
     assert [b["member"] for b in best] == sorted(rank, key=rank.get)
-    assert result["best_member"] == best[0]["member"]
+    assert result["member_shown"] == best[0]["member"]
     arrays = np.load(tmp_path / "trajectory.npz")
     assert arrays["y"].shape == (3, 200) and arrays["t"].shape == (200,)
     assert np.all(np.isfinite(arrays["y"][1:]))
@@ -89,5 +100,9 @@ def test_batched_run_writes_per_member_metrics_and_the_best(tmp_path):
     (None, 1, 1), (None, ALL_CORES_FROM - 1, 1), (None, ALL_CORES_FROM, os.cpu_count()), (3, 4096, 3), (0, 1, 0)])
 def test_torch_threads_by_batch_size(threads, members, expected):
     """sim.threads null: one thread for small batches, every core for large ones; a number is used as given."""
-    cfg = _cfg("sim.threads=null" if threads is None else f"sim.threads={threads}")
-    assert torch_threads(cfg, members) == expected
+    c = resolve(_cfg("sim.threads=null" if threads is None else f"sim.threads={threads}"))
+    before = torch.get_num_threads()
+    with torch_threads(c, members):
+        inside = torch.get_num_threads()
+    assert inside == (expected or before)  # 0: torch's own setting
+    assert torch.get_num_threads() == before  # restored

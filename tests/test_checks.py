@@ -11,13 +11,27 @@ import pytest
 import scipy.linalg as sla
 from hydra.utils import instantiate
 
-from nnaug import app
 from nnaug import checks as K
 from nnaug.plant import TorsionalPendulum
+from nnaug.run import pipeline
+from nnaug.run.status import RunRecord
 
 #: the hard checks, by the start of their names
 HARD = ["relative degree", "plant relative degree", "nominal loop", "error dynamics", "compensator", "T(s)",
         "G(s)T(s) SPR: frequency", "G(s)T(s) SPR: KYP", "observability"]
+
+
+def check_design(cfg):
+    """The design checks of the composed configuration ``cfg``, validated and built as a run does."""
+    return pipeline.design(pipeline.prepare(cfg))
+
+
+def prepare(cfg, run_dir):
+    """Validate ``cfg`` and check its design as a run does: the table to the log and ``checks.json`` into
+    ``run_dir``; raises ``DesignError`` for a failed hard check when strict. Returns the checks."""
+    p = pipeline.prepare(cfg)
+    pipeline.write_checks(p, RunRecord(run_dir, cfg.name))
+    return pipeline.design(p)
 
 
 def by_name(checks, start):
@@ -33,7 +47,7 @@ def paper_checks():
     out = {}
     for exp in ("fig6", "fig7"):
         with hydra_compose([f"experiment={exp}"]) as cfg:
-            out[exp] = app.check_design(cfg)
+            out[exp] = check_design(cfg)
     return out
 
 
@@ -78,7 +92,7 @@ def test_model_based_error_dynamics_of_fig12(compose_cfg):
     """fig12's compensator is designed for D_m(s) D_dc + N_dc (compensator.model): the checks use that
     error base, and its error dynamics have the configured poles."""
     cfg = compose_cfg(["experiment=fig12"])
-    checks = app.check_design(cfg)
+    checks = check_design(cfg)
     assert not [(c.name, c.detail) for c in checks if c.failed]
     c = by_name(checks, "error dynamics")
     assert "D_m D_dc" in c.name
@@ -153,7 +167,7 @@ BROKEN = [  # (overrides, the hard checks that must fail)
 
 @pytest.mark.parametrize("overrides, failing", BROKEN, ids=[" ".join(o) for o, _ in BROKEN])
 def test_broken_design_fails_its_checks(compose_cfg, overrides, failing):
-    checks = app.check_design(compose_cfg(["experiment=fig7", *overrides]))
+    checks = check_design(compose_cfg(["experiment=fig7", *overrides]))
     failed = {part for part in HARD if by_name(checks, part).failed}
     assert failed == failing, [(c.name, c.detail) for c in checks if c.failed]
     with pytest.raises(K.DesignError) as err:
@@ -219,7 +233,8 @@ def test_disturbance_models(compose_cfg):
 def test_a_check_that_cannot_be_evaluated_fails(compose_cfg):
     cfg = compose_cfg(["experiment=fig7"])
     blocks = [instantiate(cfg[g]) for g in ("plant", "model", "controller", "compensator")]
-    checks = K.design_checks(*blocks, spr="not a system", disturbance=instantiate(cfg.scenario).disturbance, r=2)
+    checks = K.design_checks([blocks[0]], *blocks[1:], spr="not a system",
+                             disturbance=instantiate(cfg.scenario).disturbance, r=2)
     bad = [c for c in checks if c.failed]
     assert {c.name for c in bad} >= {"T(s) Hurwitz (20)"}
     assert all(c.detail.startswith("not evaluated:") and "\n" not in c.detail for c in bad)
@@ -227,8 +242,8 @@ def test_a_check_that_cannot_be_evaluated_fails(compose_cfg):
 
 def test_prepare_writes_checks_json_and_logs_the_table(compose_cfg, tmp_path, caplog):
     cfg = compose_cfg(["experiment=fig7"])
-    with caplog.at_level(logging.INFO, logger="nnaug.app"):
-        checks = app.prepare(cfg, tmp_path)
+    with caplog.at_level(logging.INFO, logger="nnaug.run.pipeline"):
+        checks = prepare(cfg, tmp_path)
     data = json.loads((tmp_path / "checks.json").read_text())
     assert data["strict"] is True and data["passed"] is True
     assert [c["name"] for c in data["checks"]] == [c.name for c in checks]
@@ -241,9 +256,9 @@ def test_prepare_writes_checks_json_and_logs_the_table(compose_cfg, tmp_path, ca
 
 def test_prepare_refuses_a_failed_hard_check_unless_not_strict(compose_cfg, tmp_path):
     with pytest.raises(K.DesignError, match=r"^design check failed: T\(s\) Hurwitz"):
-        app.prepare(compose_cfg(["experiment=fig7", "spr.T=[1,-1]"]), tmp_path)
+        prepare(compose_cfg(["experiment=fig7", "spr.T=[1,-1]"]), tmp_path)
     assert json.loads((tmp_path / "checks.json").read_text())["passed"] is False
-    app.prepare(compose_cfg(["experiment=fig7", "spr.T=[1,-1]", "checks.strict=false"]), tmp_path)
+    prepare(compose_cfg(["experiment=fig7", "spr.T=[1,-1]", "checks.strict=false"]), tmp_path)
 
 
 @pytest.fixture(scope="module")
@@ -267,14 +282,17 @@ def test_nnaug_check_command(check_cli, exp):
     assert "design check" in stdout and "contraction" in stdout and "KYP" in stdout
     data = json.loads((run_dir / "checks.json").read_text())
     assert data["passed"] and len(data["checks"]) == len(HARD) + 1
-    assert not (run_dir / "trajectory.npz").exists() and not (run_dir / "metrics.json").exists()
+    assert not (run_dir / "trajectory.npz").exists()  # nothing simulated; its status is on disk as for any run
+    status = json.loads((run_dir / "metrics.json").read_text())
+    assert status["status"] == "ok" and status["checks_only"] is True
 
 
 def test_nnaug_check_command_refuses(check_cli):
     run_dir, rc, stdout, stderr = check_cli["broken"]
     assert rc == 2 and stderr.count("\n") == 1 and "Traceback" not in stderr
-    assert stderr.startswith("nnaug-check: design check failed: T(s) Hurwitz (20)")
+    assert stderr.startswith("nnaug-check: failed_checks: design check failed: T(s) Hurwitz (20)")
     assert json.loads((run_dir / "checks.json").read_text())["passed"] is False
+    assert json.loads((run_dir / "metrics.json").read_text())["status"] == "failed_checks"
     run_dir, rc, stdout, stderr = check_cli["not_strict"]
     assert rc == 0, stderr
     assert "design check FAIL" in stdout

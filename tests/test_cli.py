@@ -7,8 +7,8 @@ import subprocess
 
 import numpy as np
 import pytest
-
 from helpers import console_script, finish
+
 from nnaug import metrics as M
 
 T_FINAL, DT = 2.0, 1e-3

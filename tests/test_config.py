@@ -9,12 +9,13 @@ import pytest
 import torch
 from hydra.utils import instantiate
 
-import nnaug.app
-from nnaug.app import build_loop
 from nnaug.approximators import GaussianRBF
-from nnaug.loop import AugmentedLoop
+from nnaug.rules import ConfigError
+from nnaug.run.config import config_dir
+from nnaug.run.pipeline import prepare, simulate, simulator
+from nnaug.sim.driver import Simulator
 
-CONFIG_DIR = Path(nnaug.app.config_dir())
+CONFIG_DIR = Path(config_dir())
 OPTIONS = sorted((p.parent.name, p.stem) for p in CONFIG_DIR.glob("*/*.yaml"))
 GROUPS = sorted({g for g, _ in OPTIONS} - {"experiment"})
 
@@ -27,8 +28,13 @@ def test_config_dir_has_every_group():
 
 def instantiate_group(cfg, group):
     if group == "approximator":
-        return instantiate(cfg.approximator, n_eta=instantiate(cfg.features).n_eta)
+        return instantiate(cfg.approximator, n_eta=instantiate(cfg.features).n_eta(cfg.sim.dt))
     return instantiate(cfg[group])
+
+
+def build_loop(cfg):
+    """The simulator of the composed configuration, validated and built as a run does."""
+    return simulator(prepare(cfg))
 
 
 @pytest.mark.parametrize("group, option", [o for o in OPTIONS if o[0] != "experiment"])
@@ -36,15 +42,15 @@ def test_every_group_option_instantiates(compose_cfg, group, option):
     cfg = compose_cfg([f"{group}={option}"])
     obj = instantiate_group(cfg, group)
     assert obj is not None
-    assert isinstance(build_loop(cfg), AugmentedLoop)
+    assert isinstance(build_loop(cfg), Simulator)
 
 
 @pytest.mark.parametrize("experiment", [o for g, o in OPTIONS if g == "experiment"])
 def test_every_experiment_builds_and_runs_briefly(compose_cfg, experiment):
     cfg = compose_cfg([f"experiment={experiment}", "sim.t_final=0.2"])
     assert cfg.name == experiment
-    loop = build_loop(cfg)
-    traj, _ = nnaug.app.simulate(cfg, loop, adaptive=cfg.adaptive.enabled)
+    p = prepare(cfg)
+    traj, _ = simulate(p, simulator(p), adaptive=cfg.adaptive.enabled)
     assert traj.status == ["ok"] and traj.signals["y"].shape == (1, 200)
 
 
@@ -91,14 +97,21 @@ def test_public_key_override_takes_effect(compose_cfg, key, value):
         t = scenario.grid(cfg.sim.dt, cfg.sim.t_final)
         assert len(t) == round(cfg.sim.t_final / value) and float(t[1] - t[0]) == value
         # (build_loop below: the feature delay 0.1 s is still a multiple of dt)
-    assert isinstance(build_loop(cfg), AugmentedLoop)
+    assert isinstance(build_loop(cfg), Simulator)
 
 
 def test_list_overrides(compose_cfg):
-    cfg = compose_cfg(["plant.J=[0.01,0.02,0.03]", "update_law.gamma=[50.0,100.0]", "update_law.sigma=[0.5,0.25]"])
+    """A list value of a key that takes one (plant.J: one per disk), and per-member gains: a block describes one
+    member, so a list of gains is refused, and the same gains as batch.values stack one law per member."""
+    cfg = compose_cfg(["plant.J=[0.01,0.02,0.03]"])
     assert instantiate(cfg.plant).J == [0.01, 0.02, 0.03]
-    law = instantiate(cfg.update_law)
+    with pytest.raises(ConfigError, match=r"^update_law.gamma=\[50.0, 100.0\]: must be a finite number >= 0"):
+        prepare(compose_cfg(["update_law.gamma=[50.0,100.0]", "update_law.sigma=[0.5,0.25]"]))
+    p = prepare(compose_cfg(["batch.mode=zip", "+batch.values={update_law.gamma: [50.0, 100.0], "
+                             "update_law.sigma: [0.5, 0.25]}"]))
+    law = p.blocks.update_law
     assert law.gamma.shape == (2, 1) and law.gamma.flatten().tolist() == [50.0, 100.0]
+    assert law.sigma.flatten().tolist() == [0.5, 0.25]
 
 
 def test_fig7_scenario_is_design_section_4(compose_cfg):
@@ -151,4 +164,4 @@ def test_fig6_scenario_is_design_section_4(compose_cfg):
 def test_approximator_and_update_law_keys_take_effect(compose_cfg, overrides, check):
     cfg = compose_cfg(overrides)
     loop = build_loop(cfg)
-    assert check(loop.approximator, loop.update_law)
+    assert check(loop.approximator, loop.stepper.update_law)

@@ -8,8 +8,17 @@ import numpy as np
 import pytest
 from hydra.utils import instantiate
 
-from nnaug.design import (CompensatorDesign, compensator_spr_test, design_compensator, designed_spr_filter,
-                          error_base, filter_polynomial, poles_from, spr_test, split)
+from nnaug.design import (
+    CompensatorDesign,
+    compensator_spr_test,
+    design_compensator,
+    designed_spr_filter,
+    error_base,
+    filter_polynomial,
+    poles_from,
+    split,
+    spr_test,
+)
 from nnaug.linear import error_compensator, middle_disk_model, plant_model, spr_filter
 
 #: eq. (58): P = s^3 + 42.6 s^2 + 427 s + 427 * 3.44, N_ad = 40 (s + 5), T = s + 1

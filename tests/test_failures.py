@@ -7,7 +7,6 @@ import math
 import os
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import control as ct
@@ -16,10 +15,12 @@ import pytest
 import torch
 from helpers import console_script, finish, grid, make_loop, run, square_wave
 
-import nnaug.output
-from nnaug import app
-from nnaug.output import save_json, save_trajectory
+import nnaug.atomic
+from nnaug.atomic import save_json, save_npz
 from nnaug.plant import TorsionalPendulum
+from nnaug.run import pipeline
+from nnaug.run.status import RunRecord
+from nnaug.sim.driver import Schedule
 from nnaug.update_laws import SigmaModification
 
 #: the absurd gain of the issue, sampled as a real-time (forward Euler) implementation does
@@ -30,6 +31,15 @@ def load_run(run_dir: Path) -> tuple[dict, dict]:
     with np.load(run_dir / "trajectory.npz") as z:
         traj = {k: z[k] for k in z.files}
     return traj, json.loads((run_dir / "metrics.json").read_text())
+
+
+def run_app(cfg, run_dir: Path, stopped: bool = False) -> dict:
+    """The run of ``cfg`` into ``run_dir`` as the command runs it (its record, metrics.json from the start);
+    ``stopped``: as if a signal had come before the loop started. Returns its result."""
+    with RunRecord(run_dir, cfg.name) as record:
+        if stopped:
+            record.stop.signum = signal.SIGINT
+        return pipeline.run(cfg, record)
 
 
 def tb_scalars(run_dir: Path, tag: str = "signals/y") -> list:
@@ -51,8 +61,9 @@ def test_divergence_bound_on_the_state():
     t = grid(1.0)
     zero, one = torch.zeros_like(t), torch.ones_like(t)
     off = torch.zeros_like(t, dtype=torch.bool)
-    assert loop.run(t, zero, one, off, off).status == ["ok"]
-    traj = loop.run(t, zero, one, off, off, divergence_bound=1.0)
+    schedule = Schedule(t, zero, one, off, off)
+    assert loop.run(schedule).status == ["ok"]
+    traj = loop.run(schedule, divergence_bound=1.0)
     assert traj.status == ["diverged"]
     sysc = plant.continuous()
     x = ct.forced_response(ct.ss(sysc.A, sysc.B[:, 1:2], np.eye(6), 0), t.numpy(), np.ones(len(t))).outputs
@@ -61,7 +72,7 @@ def test_divergence_bound_on_the_state():
     assert abs(traj.t_diverged[0] - first) <= 2e-3  # a history row holds the state after its sample
     # the samples before it are those of the unbounded run
     n = int(np.searchsorted(traj.signals["t"], traj.t_diverged[0]))
-    free = loop.run(t, zero, one, off, off)
+    free = loop.run(schedule)
     np.testing.assert_array_equal(traj.signals["y"][0, :n], free.signals["y"][0, :n])
 
 
@@ -71,7 +82,8 @@ def test_diverged_member_is_masked_and_the_others_finish():
     the one in which the second diverged."""
     t = grid(2.5)
     y_c = square_wave(t, 0.35, 0.0, 10.0)
-    pair = make_loop(update_law=SigmaModification(gamma=[100.0, 1e12], sigma=0.5, integrator="euler"))
+    pair = make_loop(update_law=SigmaModification.stack([SigmaModification(gamma=g, sigma=0.5, integrator="euler")
+                                                         for g in (100.0, 1e12)]))
     sig, traj = run(pair, t, y_c, adaptive=True, batch=2, squeeze=False, weights_every=10)
     assert traj.status == ["ok", "diverged"] and traj.t_diverged[0] is None
     assert 0 < traj.t_diverged[1] < 0.1
@@ -97,19 +109,20 @@ def test_stop_ends_the_run_after_a_chunk():
 
     loop = make_loop()
     lin, ad = torch.ones_like(t, dtype=torch.bool), torch.zeros_like(t, dtype=torch.bool)
-    traj = loop.run(t, square_wave(t, 0.35, 0.0, 10.0), torch.zeros_like(t), lin, ad, stop=stop)
+    traj = loop.run(Schedule(t, square_wave(t, 0.35, 0.0, 10.0), torch.zeros_like(t), lin, ad), stop=stop)
     n = len(traj.signals["t"])
     assert len(calls) == 2 and 0 < n < len(t) and n % 2 == 0
-    assert traj.status == ["ok"] and traj.signals["y"].shape == (1, n)
+    # the trajectory itself says it was cut short (it used to say ok and leave that to the app)
+    assert traj.status == ["interrupted"] and traj.signals["y"].shape == (1, n)
     np.testing.assert_array_equal(traj.signals["t"], t[:n].numpy())
 
 
-# --- app.run through the compose API --------------------------------------------------------------
+# --- nnaug.run.pipeline.run through the compose API --------------------------------------------------------------
 
 
 def test_diverged_run_keeps_its_trajectory_and_reports(compose_cfg, tmp_path):
     cfg = compose_cfg(["experiment=fig6", "sim.t_final=1.0", *ABSURD])
-    result = app.run(cfg, tmp_path)
+    result = run_app(cfg, tmp_path)
     assert result["status"] == "diverged" and 0 < result["t_diverged"] < 0.1
     traj, metrics = load_run(tmp_path)
     assert metrics["status"] == "diverged" and metrics["t_diverged"] == result["t_diverged"]
@@ -122,7 +135,7 @@ def test_diverged_run_keeps_its_trajectory_and_reports(compose_cfg, tmp_path):
 
 def test_interrupted_run_keeps_its_trajectory(compose_cfg, tmp_path):
     cfg = compose_cfg(["experiment=fig6", "sim.t_final=5.0"])
-    result = app.run(cfg, tmp_path, stop=lambda: True)
+    result = run_app(cfg, tmp_path, stopped=True)
     traj, metrics = load_run(tmp_path)
     assert result["status"] == metrics["status"] == "interrupted"
     assert 0 < len(traj["t"]) < 5000 and metrics["t_end"] == traj["t"][-1]
@@ -133,7 +146,7 @@ def test_exact_sampling_is_stable_for_the_absurd_gain(compose_cfg, tmp_path):
     """With the default exact sampling of (31), a = exp(-gamma sigma dt) -> 0: gamma = 1e12 is a
     legal value and a bounded result, not a divergence (see ABSURD for the Euler case)."""
     cfg = compose_cfg(["experiment=fig6", "sim.t_final=1.0", "update_law.gamma=1e12", "baseline=false"])
-    result = app.run(cfg, tmp_path)
+    result = run_app(cfg, tmp_path)
     assert result["status"] == "ok" and math.isfinite(result["w_norm_final"])
 
 
@@ -181,7 +194,8 @@ def test_absurd_gain_runs_diverges_and_is_reported(cli):
 def test_bad_value_is_refused_in_one_line(cli):
     run_dir, rc, _, stderr = cli["bad_value"]
     assert rc == 2
-    assert stderr == "nnaug: features.delay=0.1005: must be a positive multiple of sim.dt=0.001\n"
+    assert stderr == ("nnaug: invalid: features.delay=0.1005: must be a positive multiple of sim.dt=0.001 "
+                      f"-> {run_dir}\n")
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert metrics["status"] == "invalid" and metrics["reason"] in stderr
     assert not (run_dir / "trajectory.npz").exists() and not (run_dir / "tb").exists()
@@ -197,7 +211,7 @@ def test_unknown_key_or_experiment_gets_hydras_error(cli):
 def test_failed_design_check_stops_the_run_before_it_starts(cli):
     run_dir, rc, _, stderr = cli["bad_design"]
     assert rc == 2 and stderr.count("\n") == 1 and "Traceback" not in stderr
-    assert stderr.startswith("nnaug: design check failed: T(s) Hurwitz (20): roots of T: 1")
+    assert stderr.startswith("nnaug: failed_checks: design check failed: T(s) Hurwitz (20): roots of T: 1")
     assert json.loads((run_dir / "checks.json").read_text())["passed"] is False
     assert json.loads((run_dir / "metrics.json").read_text())["status"] == "failed_checks"
     assert not (run_dir / "trajectory.npz").exists() and not (run_dir / "tb").exists()
@@ -205,7 +219,7 @@ def test_failed_design_check_stops_the_run_before_it_starts(cli):
 
 def test_failed_design_check_runs_anyway_when_not_strict(compose_cfg, tmp_path, caplog):
     cfg = compose_cfg(["experiment=fig7", "spr.T=[1,-1]", "checks.strict=false", "sim.t_final=0.5"])
-    assert app.run(cfg, tmp_path)["status"] == "ok"
+    assert run_app(cfg, tmp_path)["status"] == "ok"
     assert "design check FAIL: T(s) Hurwitz (20)" in caplog.text
     assert json.loads((tmp_path / "checks.json").read_text())["passed"] is False
 
@@ -219,28 +233,33 @@ def test_sweep_goes_on_past_failed_runs(cli):
     assert statuses == ["diverged", "ok", "invalid"]
     with open(sweep / "summary.csv", newline="") as f:
         assert [row["status"] for row in csv.DictReader(f)] == statuses
-    assert "nnaug: update_law.gamma=-1: must be a finite number >= 0" in stderr
+    assert "nnaug: invalid: update_law.gamma=-1: must be a finite number >= 0" in stderr
     assert "Traceback" not in stderr
 
 
-#: simulated seconds of the runs that are signalled: long enough that their loop (~10 s here) is
-#: still running when the signal comes, a second or two after it starts
+#: simulated seconds of the runs that are signalled: 600 000 samples, some seconds of loop at the least,
+#: while the signal comes before the loop starts (the run stops after its first chunk of samples)
 LONG_RUN_S = 600
 
 
 @pytest.fixture(scope="module")
 def killed(tmp_path_factory):
-    """Two long runs, each signalled (SIGINT, SIGTERM) once its loop is being built: name -> (run dir,
-    exit status, stdout, stderr)."""
+    """Two long runs, each signalled (SIGINT, SIGTERM) once it is under way and its loop not yet started: its
+    metrics.json says running and it logged the design-check table, which comes just before the loop is
+    built. Name -> (run dir, exit status, stdout, stderr)."""
     root = tmp_path_factory.mktemp("killed")
     procs = {sig: (root / sig.name, start(root / sig.name, "experiment=fig7", f"sim.t_final={LONG_RUN_S}",
-                                          "tensorboard.weights_every=0")) for sig in (signal.SIGINT, signal.SIGTERM)}
+                                          "sinks.tensorboard.weights_every=0"))
+             for sig in (signal.SIGINT, signal.SIGTERM)}
     out = {}
     for sig, (run_dir, p) in procs.items():
-        for line in p.stdout:  # the checks are logged just before the loop is built
+        for line in p.stdout:  # the checks are logged after the signal handlers are set, before the loop is built
             if "design checks of fig7" in line:
                 break
-        time.sleep(1.0)
+        else:
+            pytest.fail(f"{sig.name}: the run ended before its design checks: {p.communicate()[1][-2000:]}")
+        assert json.loads((run_dir / "metrics.json").read_text())["status"] == "running"
+        assert p.poll() is None
         p.send_signal(sig)
     for sig, (run_dir, p) in procs.items():
         stdout, stderr = p.communicate(timeout=120)
@@ -262,7 +281,7 @@ def test_run_killed_part_way_writes_complete_results(killed, name):
     assert metrics["t_end"] == pytest.approx(traj["t"][-1])
     assert len(tb_scalars(run_dir)) == -(-n // 10)
     assert not (run_dir / "baseline.npz").exists()
-    assert not list(run_dir.glob(".*.tmp"))
+    assert not list(run_dir.glob(".*.tmp")) and not list(run_dir.rglob(".tmp-*"))  # no temporary file left
 
 
 # --- atomic results -------------------------------------------------------------------------------
@@ -270,7 +289,7 @@ def test_run_killed_part_way_writes_complete_results(killed, name):
 
 def test_a_failed_write_leaves_the_previous_file(tmp_path, monkeypatch):
     path = tmp_path / "trajectory.npz"
-    save_trajectory(path, {"t": np.arange(3.0), "y": np.ones(3)})
+    save_npz(path, {"t": np.arange(3.0), "y": np.ones(3)})
     before = path.read_bytes()
 
     def broken(f, **arrays):
@@ -279,7 +298,7 @@ def test_a_failed_write_leaves_the_previous_file(tmp_path, monkeypatch):
 
     monkeypatch.setattr(np, "savez", broken)
     with pytest.raises(KeyboardInterrupt):
-        save_trajectory(path, {"t": np.arange(5.0), "y": np.zeros(5)})
+        save_npz(path, {"t": np.arange(5.0), "y": np.zeros(5)})
     assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["trajectory.npz"]
     save_json(tmp_path / "metrics.json", {"status": "ok"})
     with pytest.raises(TypeError):
@@ -297,6 +316,6 @@ def test_every_result_is_written_through_a_rename(compose_cfg, tmp_path, monkeyp
         replaced.append(Path(dst).name)
         return real(src, dst)
 
-    monkeypatch.setattr(nnaug.output.os, "replace", spy)
-    app.run(compose_cfg(["experiment=fig6", "sim.t_final=0.2"]), tmp_path)
+    monkeypatch.setattr(nnaug.atomic.os, "replace", spy)
+    run_app(compose_cfg(["experiment=fig6", "sim.t_final=0.2"]), tmp_path)
     assert {"checks.json", "trajectory.npz", "baseline.npz", "metrics.json"} <= set(replaced)

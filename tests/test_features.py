@@ -5,13 +5,18 @@ import numpy as np
 import pytest
 import torch
 
-from nnaug.features import DelayedIO
+from nnaug.features import DelayedIO, DelayLine
+
+
+def signals(f, dt):
+    """The signals eta reads, in the order the loop pushes a sample of them (nnaug.sim.driver.Simulator)."""
+    return list(dict.fromkeys(name for name, _, _ in f.entries(dt)))
 
 
 def test_paper_layout():
     f = DelayedIO()  # paper: bias, x_m (2), 3 samples of u, 6 of y, d = 0.1 s
-    assert f.n_eta == 12
-    assert f.signals == ["one", "x_m[0]", "x_m[1]", "u_prev", "y"]
+    assert f.n_eta(1e-3) == 12
+    assert signals(f, 1e-3) == ["one", "x_m[0]", "x_m[1]", "u_prev", "y"]
     d = 100  # steps of 1 ms
     expected = ([("one", 0, 1.0), ("x_m[0]", 0, 0.5), ("x_m[1]", 0, 3.0)]
                 + [("u_prev", i * d, 1.0) for i in range(3)] + [("y", i * d, 0.5) for i in range(6)])
@@ -45,13 +50,13 @@ def test_delay_line_eta_equals_hand_built(case):
     kw = case["kw"]
     d = round(kw["delay"] / dt)
     B, n_steps = 2, 120
-    line = f.delay_line(dt, B, torch.float64, "cpu")
+    line = DelayLine(f.entries(dt), signals(f, dt), B, torch.float64, "cpu")
     names = ["one", "x_m[0]", "x_m[1]", "u_prev", "y"]
-    cols = [names.index(s) for s in f.signals]  # the order the loop hands them over
+    cols = [names.index(s) for s in signals(f, dt)]  # the order the loop hands them over
     for k in range(n_steps):
         line.push(k, torch.as_tensor(np.stack([history(k, b)[cols] for b in range(B)])))
         eta = line.eta(k).numpy()
-        assert eta.shape == (B, f.n_eta)
+        assert eta.shape == (B, f.n_eta(dt))
         for b in range(B):
             h = lambda j, i: history(j, b)[i] if j >= 0 else 0.0  # noqa: E731  zero before the start
             expected = [1.0] if kw.get("bias", True) else []

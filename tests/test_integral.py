@@ -7,11 +7,11 @@ import math
 import control as ct
 import numpy as np
 import pytest
+from helpers import C_MODEL, K_N
 from hydra.utils import instantiate
 
-from helpers import C_MODEL, K_N
-from nnaug.app import build_loop, member, simulate
 from nnaug.linear import integral_controller, plant_model
+from nnaug.run.pipeline import prepare, simulate, simulator
 
 S = 1j * np.array([0.01, 0.5, 2.5, 10.0, 100.0])
 
@@ -67,8 +67,9 @@ def stuck_intervals(t, y, min_len=1.0, tol=1e-9):
 
 def test_fig6_integral_staircase_on_a_held_step(compose_cfg):
     cfg = compose_cfg(["experiment=fig6_integral", "sim.t_final=40.0", "scenario.command.period=1000.0"])
-    traj, _ = simulate(cfg, build_loop(cfg), adaptive=False)
-    sig = member(traj.signals)
+    p = prepare(cfg)
+    traj, _ = simulate(p, simulator(p), adaptive=False)
+    sig = traj.member(0).signals
     t, u_lc = sig["t"], sig["u_lc"]
     stuck = stuck_intervals(t, sig["y"])
     assert len(stuck) >= 3  # stick, slip, stick again: the error changes in steps

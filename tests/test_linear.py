@@ -8,10 +8,18 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 import torch
+from helpers import C_MODEL, DT, K_N, K_SHAFT, K_VT, LEAD_FIG6, LEAD_FIG7, J
 
-from helpers import C_MODEL, DT, J, K_N, K_SHAFT, K_VT, LEAD_FIG6, LEAD_FIG7
-from nnaug.linear import (ColumnFilter, discretise, error_compensator, lead_controller, nominal_loop, plant_model,
-                          relative_degree, spr_filter)
+from nnaug.linear import (
+    ColumnFilter,
+    discretise,
+    error_compensator,
+    lead_controller,
+    nominal_loop,
+    plant_model,
+    relative_degree,
+    spr_filter,
+)
 from nnaug.plant import TorsionalPendulum
 
 W = np.array([0.03, 0.3, 1.0, 2.9, 10.0, 16.0, 41.0, 300.0])  # rad/s

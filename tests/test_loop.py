@@ -1,4 +1,4 @@
-"""The augmented loop (nnaug.loop.AugmentedLoop.run) against independent references.
+"""The augmented loop (nnaug.sim.driver.Simulator.run) against independent references.
 
 - adaptive element off, no friction: y against python-control's continuous-time closed loop, and
   y_nom against the exact continuous response of the nominal loop;
@@ -13,13 +13,25 @@ import control as ct
 import numpy as np
 import pytest
 import torch
+from helpers import (
+    DT,
+    LEAD_FIG6,
+    LEAD_FIG7,
+    eta_from_signals,
+    grid,
+    make_loop,
+    rel_rms,
+    run,
+    sampled_response,
+    square_wave,
+    zoh_response,
+)
 
-from helpers import (DT, eta_from_signals, LEAD_FIG6, LEAD_FIG7, grid, make_loop, rel_rms, run, sampled_response, square_wave,
-                     zoh_response)
 from nnaug.approximators import GaussianRBF
 from nnaug.features import DelayedIO
 from nnaug.linear import error_compensator, lead_controller, nominal_loop, plant_model, spr_filter
 from nnaug.plant import TorsionalPendulum
+from nnaug.sim.driver import Schedule
 from nnaug.update_laws import SigmaModification
 
 LEADS = {"fig6": LEAD_FIG6, "fig7": LEAD_FIG7}
@@ -152,7 +164,7 @@ def rebuild_adaptive_path(sig, features, centers, width, spr_T, gamma, sigma, on
 @pytest.mark.parametrize("realign", [True, False])
 def test_adaptive_path_rebuilt_from_recorded_signals(realign):
     features = DelayedIO()
-    rbf = GaussianRBF(features.n_eta, seed=4)
+    rbf = GaussianRBF(features.n_eta(DT), seed=4)
     gamma, sigma = 100.0, 0.5
     loop = make_loop(features=features, approximator=rbf, update_law=SigmaModification(gamma, sigma),
                      realign=realign)
@@ -210,9 +222,10 @@ def test_realignment_at_switch_on():
     y_c = torch.as_tensor(np.where(tn >= 0.2, 0.2, 0.0))
     sig, _ = run(loop, t, y_c, 0.5 * torch.sin(15.7 * t), adaptive=lambda t: t >= 1.0)
     assert abs(sig["y"][k_on]) > 0.05 and abs(sig["ytilde"][k_on - 1]) > 1e-3  # a real realignment
-    assert sig["ytilde"][k_on] == pytest.approx(0.0, abs=1e-15)
+    # zero up to the rounding of the fused product: 1e-12 of each signal's magnitude over the run
+    for name in ("ytilde", "y_ad", "nu_dc"):
+        assert sig[name][k_on] == pytest.approx(0.0, abs=1e-12 * np.abs(sig[name]).max()), name
     assert sig["x_m[1]"][k_on] == 0.0
-    assert sig["y_ad"][k_on] == pytest.approx(0.0, abs=1e-15) and sig["nu_dc"][k_on] == pytest.approx(0.0, abs=1e-15)
     # from there: the sampled model from x_m = [y(k_on), 0] driven by u_lc, the compensator from rest
     model = ct.c2d(plant_model(), DT, "zoh")
     seg = slice(k_on, None)
@@ -256,11 +269,11 @@ def test_batch_of_identical_members_equals_single_run():
 
 
 def test_batch_with_per_member_gains_equals_separate_runs():
-    """SigmaModification(gamma=[...], sigma=[...]) with batch=B == B runs with scalar gains."""
+    """SigmaModification.stack([one law per member]) with batch=B == B runs with scalar gains."""
     gamma, sigma = [50.0, 100.0, 200.0], [0.25, 0.5, 1.0]
     t, y_c, V_d, kw = scenario()
-    batch, traj = run(make_loop(update_law=SigmaModification(gamma=gamma, sigma=sigma)), t, y_c, V_d, batch=3,
-                      squeeze=False, **kw)
+    law = SigmaModification.stack([SigmaModification(g, s) for g, s in zip(gamma, sigma)])
+    batch, traj = run(make_loop(update_law=law), t, y_c, V_d, batch=3, squeeze=False, **kw)
     assert traj.status == ["ok"] * 3
     finals = []
     for b in range(3):
@@ -273,10 +286,12 @@ def test_batch_with_per_member_gains_equals_separate_runs():
 
 
 def test_batch_of_seeds_equals_separate_runs():
-    """GaussianRBF(seed=[s_0, ..., s_B-1]) with batch=B == B runs, each with its own seed."""
+    """GaussianRBF.stack([GaussianRBF(seed=s_0), ..., GaussianRBF(seed=s_B-1)]) with batch=B == B runs, each with
+    its own seed."""
     seeds = [0, 1, 2, 3]
     t, y_c, V_d, kw = scenario()
-    batch, traj = run(make_loop(seed=seeds), t, y_c, V_d, batch=len(seeds), squeeze=False, **kw)
+    rbf = GaussianRBF.stack([GaussianRBF(DelayedIO().n_eta(DT), seed=s) for s in seeds])
+    batch, traj = run(make_loop(approximator=rbf), t, y_c, V_d, batch=len(seeds), squeeze=False, **kw)
     assert traj.status == ["ok"] * len(seeds)
     finals = []
     for b, seed in enumerate(seeds):
@@ -352,7 +367,7 @@ def test_run_restores_the_process_settings(raises):
     before = torch.jit.set_fusion_strategy(marker)
     try:
         try:
-            make_loop().run(t, torch.zeros_like(t), torch.zeros_like(t), lin, ad, progress=progress)
+            make_loop().run(Schedule(t, torch.zeros_like(t), torch.zeros_like(t), lin, ad), progress=progress)
         except RuntimeError:
             assert raises
         assert torch.jit.set_fusion_strategy(before) == marker

@@ -7,13 +7,13 @@ import math
 import control as ct
 import numpy as np
 import pytest
+from helpers import B_DAMP, C_MODEL, K_N, K_SHAFT, K_VT, J
 from hydra.utils import instantiate
 
-from helpers import B_DAMP, C_MODEL, K_N, K_SHAFT, K_VT, J
 from nnaug import metrics as M
-from nnaug.app import build_loop, member, simulate
 from nnaug.linear import lqg_controller, middle_disk_model, nominal_loop, plant_model, relative_degree
 from nnaug.plant import TorsionalPendulum
+from nnaug.run.pipeline import prepare, simulate, simulator
 
 S = 1j * np.array([0.01, 0.3, 1.0, 5.0, 16.0, 19.6, 27.7, 100.0])
 WEIGHTS = {"q_y": 30.0, "q_dy": 30.0, "rho": 1.0, "w": 1.0, "v": 1.0}
@@ -95,15 +95,15 @@ def test_fig12_configuration(compose_cfg):
 
 def fig12_run(compose_cfg, overrides=(), adaptive=True):
     cfg = compose_cfg(["experiment=fig12", *overrides])
-    loop = build_loop(cfg)
-    traj, _ = simulate(cfg, loop, adaptive=adaptive)
+    p = prepare(cfg)
+    traj, _ = simulate(p, simulator(p), adaptive=adaptive)
     return cfg, traj
 
 
 def test_fig12_short_run_is_finite(compose_cfg):
     _, traj = fig12_run(compose_cfg, ["sim.t_final=3.0", "scenario.linear_on=0.5",
                                         "scenario.adaptive_windows=[[1.0,3.0]]"])
-    sig = member(traj.signals)
+    sig = traj.member(0).signals
     assert traj.status == ["ok"] and sig["y"].shape == (3000,)
     for name in ("y", "y_m", "u", "nu_ad", "nu_dc", "w_norm"):
         assert np.isfinite(sig[name]).all(), name
@@ -120,7 +120,7 @@ def test_fig12_augmented_tracks_far_better_than_lqg_alone(compose_cfg):
                                       ("compensator_alone", ["update_law.gamma=0"], True)):
         cfg, traj = fig12_run(compose_cfg, overrides, adaptive)
         assert traj.status == ["ok"]
-        runs[name] = M.run_metrics(member(traj.signals), instantiate(cfg.scenario).phases, [15.7])
+        runs[name] = M.run_metrics(traj.member(0).signals, instantiate(cfg.scenario).phases, [15.7])
     last = {k: math.degrees(v["last_8s"]["rms_y_ynom"]) for k, v in runs.items()}
     assert last["lqg"] > 8.0  # LQG alone performs very poorly on the true plant
     assert last["augmented"] / last["lqg"] < 0.2

@@ -14,10 +14,10 @@ The thresholds below are the paper's qualitative claims, set well under those fi
 
 import numpy as np
 import pytest
-
-import nnaug.app
 from helpers import hydra_compose
+
 from nnaug.metrics import amplitude_at, phase_mask, rms
+from nnaug.run import pipeline
 
 pytestmark = pytest.mark.slow
 
@@ -25,12 +25,13 @@ pytestmark = pytest.mark.slow
 def simulate(experiment):
     """(augmented, linear controller alone), each a dict of (T,) signals."""
     with hydra_compose([f"experiment={experiment}"]) as cfg:
-        loop = nnaug.app.build_loop(cfg)
+        p = pipeline.prepare(cfg)
+        loop = pipeline.simulator(p)
         out = []
         for adaptive in (True, False):
-            traj, _ = nnaug.app.simulate(cfg, loop, adaptive=adaptive)
+            traj, _ = pipeline.simulate(p, loop, adaptive=adaptive)
             assert traj.status == ["ok"]
-            out.append(nnaug.app.member(traj.signals))
+            out.append(traj.member(0).signals)
         return out
 
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 import torch
+from helpers import DT, K_VT, LEAD_FIG6, LEAD_FIG7, J, grid, make_loop, run
 
-from helpers import DT, J, K_VT, LEAD_FIG6, LEAD_FIG7, grid, make_loop, run
 from nnaug.linear import lead_controller
 from nnaug.plant import TorsionalPendulum, residual_velocity
 
@@ -176,7 +176,9 @@ def test_residual_velocity_vectorised_and_equal_levels():
 
 def free_disk_loop(integrator, coulomb=0.0015, stiction=0.002, gain=1.0):
     """Disk 3 alone (no shafts, no viscous damping) under a static controller u = gain (y_c - y)."""
-    plant = TorsionalPendulum(K=0.0, B=0.0, coulomb=coulomb, stiction=stiction, integrator=integrator)
+    plant = TorsionalPendulum(coulomb=coulomb, stiction=stiction, integrator=integrator)
+    # no shafts and no damping: a test device, not a configuration (the constructor's rules refuse K = 0)
+    plant.K, plant.B = 0.0, 0.0
     # (s + 1)/(s + 1): a static gain with python-control's realisation of a lead
     return make_loop(plant=plant, controller=lead_controller(K1=gain, a1=1.0, b1=1.0))
 

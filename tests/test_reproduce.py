@@ -15,11 +15,13 @@ from pathlib import Path
 import matplotlib.image
 import numpy as np
 import pytest
-
 from helpers import console_script
+
 from nnaug import claims as C
+from nnaug import metrics as M
 from nnaug import reproduce
 from nnaug.claims import CLAIMS, EXPERIMENTS, Claim, Experiment
+from nnaug.run.results import summary_line, summary_pairs
 
 PNG = b"\x89PNG\r\n\x1a\n"
 #: size a committed figure should stay under
@@ -28,8 +30,8 @@ MAX_PNG_BYTES = 150_000
 
 def reproduce_cli(out: Path, *overrides, timeout=600):
     start = time.perf_counter()
-    proc = subprocess.run([*console_script("nnaug-reproduce"), "--out", str(out), *overrides], capture_output=True, text=True,
-                          timeout=timeout, env={**os.environ, "HYDRA_FULL_ERROR": "1"}, check=False)
+    proc = subprocess.run([*console_script("nnaug-reproduce"), "--out", str(out), *overrides], capture_output=True,
+                          text=True, timeout=timeout, env={**os.environ, "HYDRA_FULL_ERROR": "1"}, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc, time.perf_counter() - start
 
@@ -115,26 +117,33 @@ def test_claim_across_two_experiments():
     assert claim.describe() == "`rms_y_ynom` [a] / y `rms_y_ynom` [a]"
 
 
-def test_fmt_and_summary_line():
-    assert C.fmt(0.16612, "deg") == "0.166°" and C.fmt(0.0799, "x") == "×0.0799" and C.fmt(0.31, "V") == "0.31 V"
-    assert C.fmt(math.nan, "deg") == "n/a" and C.fmt(12.53, "") == "12.5"
-    line = C.summary_line({**RESULT, "experiment": "fig6", "phases": {"all": {"rms_y_ynom": math.radians(0.139)},
-                                                                       "settled": {"rms_y_yc": math.radians(0.0116)}},
-                           "ratio": {"all": {"rms_y_ynom": 0.0518}, "settled": {"rms_y_yc": 0.00427}}})
+def test_fmt_and_summary_line(compose_cfg):
+    assert M.fmt(0.16612, "deg") == "0.166°" and M.fmt(0.0799, "x") == "×0.0799" and M.fmt(0.31, "V") == "0.31 V"
+    assert M.fmt(math.nan, "deg") == "n/a" and M.fmt(12.53, "") == "12.5"
+    # fig6's summary: the figures its claims compare with the linear controller alone (its metrics.summary)
+    fig6 = compose_cfg(["experiment=fig6"])
+    summary = summary_pairs({"metrics": {"summary": list(fig6.metrics.summary)}}, fig6.scenario.phases)
+    line = summary_line({**RESULT, "experiment": "fig6", "summary": summary,
+                         "phases": {"all": {"rms_y_ynom": math.radians(0.139)},
+                                    "settled": {"rms_y_yc": math.radians(0.0116)}},
+                         "ratio": {"all": {"rms_y_ynom": 0.0518}, "settled": {"rms_y_yc": 0.00427}}})
     assert "\n" not in line and line.startswith("fig6: status=ok loop=1.25s |W|=0.5")
     assert "rms_y_ynom[all]=0.139° (×0.0518 vs linear alone)" in line and "rms_y_yc[settled]=0.0116°" in line
     # an experiment without claims: rms(y - y_nom) over its last phase; a divergence says when
-    line = C.summary_line({**RESULT, "status": "diverged", "t_diverged": 0.332, "w_norm_final": None})
+    summary = summary_pairs({"metrics": {"summary": []}}, RESULT["phases"])
+    line = summary_line({**RESULT, "summary": summary, "status": "diverged", "t_diverged": 0.332,
+                         "w_norm_final": None})
     assert "status=diverged at t=0.332s" in line and "|W|=nan" in line and "rms_y_ynom[b]=0.4°" in line
 
 
 def test_missing_experiment_is_skipped_with_a_note(tmp_path):
     experiments = [Experiment("later", "not_written_yet", "Fig. 99", "An experiment another issue adds")]
     claims = [Claim("later", "Something holds", ("ratio", "all", "rms_y_ynom"), "<=", 0.5)]
-    assert reproduce.reproduce(tmp_path, tmp_path / "runs", experiments=experiments, claims=claims) == {}
+    assert reproduce.reproduce(tmp_path, tmp_path / "runs", experiments=experiments, claims=claims) == ({}, 0)
     report = (tmp_path / "report.md").read_text()
-    assert claim_rows(report) == [["1", "Fig. 99", "Something holds",
-                                   "`rms_y_ynom` [all], ratio to the linear controller alone", "—", "≤ ×0.5", "not run"]]
+    row = ["1", "Fig. 99", "Something holds", "`rms_y_ynom` [all], ratio to the linear controller alone", "—",
+           "≤ ×0.5", "not run"]
+    assert claim_rows(report) == [row]
     assert "**later** (Fig. 99): An experiment another issue adds. Not run: " \
            "`configs/experiment/not_written_yet.yaml` does not exist yet." in report
     assert not (tmp_path / "runs").exists()
@@ -171,7 +180,7 @@ def test_report_table_is_read_from_metrics_json(short):
         metrics = {name: json.loads((out / f"{name}_metrics.json").read_text()) for name in claim.experiments}
         for name in claim.experiments:
             assert metrics[name] == json.loads((out / "runs" / name / "metrics.json").read_text())
-        assert row[4] == C.fmt(claim.measured(metrics), claim.unit)
+        assert row[4] == M.fmt(claim.measured(metrics), claim.unit)
         assert row[6] == {True: "yes", False: "**no**", None: "n/a (not measured)"}[claim.holds(metrics)]
     # 3 s runs: the phases after 3 s (fig7's settled rejection, say) are not measured, fig6's "all" is
     assert rows[0][3].startswith("`rms_y_ynom` [all]") and rows[0][6] in ("yes", "**no**")

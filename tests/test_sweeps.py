@@ -3,6 +3,7 @@ small multiruns of the ``nnaug`` command end to end under each launcher (slow)."
 
 import atexit
 import csv
+import fcntl
 import json
 import math
 import os
@@ -14,8 +15,9 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from nnaug import callbacks
-from nnaug.callbacks import MISSING, SweepSummary, flatten, overrides
+from nnaug.run import sweep
+from nnaug.run.status import LOCK, MISSING
+from nnaug.run.sweep import SweepSummary, flatten, overrides
 
 METRICS = {"experiment": "fig7", "status": "ok", "t_diverged": None, "loop_wall_s": 1.25, "w_norm_final": 0.125,
            "phases": {"last_8s": {"rms_y_ynom": 0.01, "amp_y@15.7": None}},
@@ -74,7 +76,8 @@ def test_summary_has_a_row_a_run_with_its_overrides_and_metrics(fake_sweep):
     assert all(crashed[k] == "" for k in columns if k not in ("job", "dir", "experiment", "update_law.gamma",
                                                               "status"))
     assert diverged["status"] == "diverged" and float(diverged["t_diverged"]) == 3.5
-    assert not list(fake_sweep.glob(".summary.csv.*"))  # written through a temporary file, renamed
+    assert not list(fake_sweep.glob(".summary.csv.*")) and not list(fake_sweep.glob(".tmp-*"))  # written through
+    # a temporary file, renamed
 
 
 def test_failed_sweep_still_gets_its_summary_at_exit(fake_sweep, monkeypatch):
@@ -109,11 +112,11 @@ def test_sweep_without_runs_writes_no_summary(tmp_path):
 
 
 def test_summary_by_hand(fake_sweep, capsys):
-    callbacks.main([str(fake_sweep)])
+    sweep.main([str(fake_sweep)])
     assert "3 runs, 1 without metrics.json" in capsys.readouterr().out
     assert len(read_summary(fake_sweep / "summary.csv")[1]) == 3
     with pytest.raises(SystemExit):
-        callbacks.main([str(fake_sweep / "0")])
+        sweep.main([str(fake_sweep / "0")])
 
 
 def test_overrides_as_written():
@@ -130,14 +133,15 @@ def test_flatten():
 def hydra_config(launcher: str):
     from hydra import compose, initialize_config_dir
 
-    import nnaug.app
+    from nnaug.run.config import config_dir, register_resolvers
 
-    with initialize_config_dir(config_dir=nnaug.app.config_dir(), version_base="1.3"):
+    register_resolvers()
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
         return compose(config_name="config", overrides=[f"hydra/launcher={launcher}"], return_hydra_config=True)
 
 
 def test_summary_callback_is_registered():
-    assert hydra_config("basic").hydra.callbacks.summary._target_ == "nnaug.callbacks.SweepSummary"
+    assert hydra_config("basic").hydra.callbacks.summary._target_ == "nnaug.run.sweep.SweepSummary"
 
 
 def test_slurm_launcher_config():
@@ -157,8 +161,8 @@ SHORT_FIG7 = ["experiment=fig7", f"sim.t_final={T_FINAL}", "scenario.linear_on=0
 
 
 def multirun(sweep_dir: Path, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    """``nnaug -m <args> hydra.sweep.dir=<sweep_dir>`` (``python -m nnaug.app``, this interpreter)."""
-    cmd = [sys.executable, "-m", "nnaug.app", "-m", *args, f"hydra.sweep.dir={sweep_dir}"]
+    """``nnaug -m <args> hydra.sweep.dir=<sweep_dir>`` (``python -m nnaug.cli``, this interpreter)."""
+    cmd = [sys.executable, "-m", "nnaug.cli", "-m", *args, f"hydra.sweep.dir={sweep_dir}"]
     return subprocess.run(cmd, check=False, cwd=sweep_dir.parent, env={**os.environ, "HYDRA_FULL_ERROR": "1"},
                           capture_output=True, text=True, timeout=timeout)
 
@@ -210,12 +214,15 @@ def test_multirun_writes_each_run_and_the_summary(tmp_path):
 
 @pytest.mark.slow
 def test_crashed_run_gets_a_missing_row(tmp_path):
-    """Job 1 cannot write its metrics.json (a folder is in the way): the sweep fails, its summary is still
-    written, job 1 marked missing."""
+    """Job 1 cannot write its metrics.json (another run holds its directory's lock; a folder in the way is
+    now emptied away): the sweep fails, its summary is still written, job 1 marked missing."""
     sweep_dir = tmp_path / "sweep"
-    (sweep_dir / "1" / "metrics.json").mkdir(parents=True)
-    proc = multirun(sweep_dir, *SHORT_FIG7, "update_law.gamma=50,100")
+    (sweep_dir / "1").mkdir(parents=True)
+    with open(sweep_dir / "1" / LOCK, "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        proc = multirun(sweep_dir, *SHORT_FIG7, "update_law.gamma=50,100")
     assert proc.returncode != 0
+    assert "another run is using this directory" in proc.stderr
     _, rows = read_summary(sweep_dir / "summary.csv")
     assert [(r["job"], r["update_law.gamma"], r["status"]) for r in rows] == [("0", "50", "ok"), ("1", "100", MISSING)]
     assert rows[0]["w_norm_final"] != "" and rows[1]["w_norm_final"] == ""

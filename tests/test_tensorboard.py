@@ -2,30 +2,39 @@
 the custom-scalars layout and the hparams, for a plain run, a batch, a sweep, a run that diverges
 and a run that raises; and the progress bar."""
 
+import contextlib
 import io
+import json
 import re
 import time
 
 import numpy as np
 import pytest
 import torch
+from helpers import grid, hydra_compose, make_loop, square_wave
 from omegaconf import OmegaConf
 from tensorboard.backend.event_processing.event_accumulator import STORE_EVERYTHING_SIZE_GUIDANCE, EventAccumulator
 from tensorboard.backend.event_processing.event_multiplexer import EventMultiplexer
 from tensorboard.plugins.custom_scalar import layout_pb2
 from tensorboard.plugins.hparams import metadata as hparams_metadata
 
-import nnaug.app
-from helpers import grid, hydra_compose, make_loop, square_wave
-from nnaug import tblog
-from nnaug.tblog import SCALARS, WEIGHTS
+import nnaug.figures
+from nnaug.run import pipeline
+from nnaug.run.pipeline import prepare, simulate, simulator
+from nnaug.run.schema import GROUPS
+from nnaug.run.status import RunRecord
+from nnaug.sim.driver import Schedule
+from nnaug.sinks import tensorboard as tblog
+from nnaug.sinks.tensorboard import SCALARS, WEIGHTS
 
 W_TAG = WEIGHTS.format("W")
 
 DT, T_FINAL = 1e-3, 2.0
 N = round(T_FINAL / DT)
-SCALAR_STRIDE, WEIGHT_STRIDE = 10, 100  # tensorboard.every = 0.01 s, tensorboard.weights_every = 0.1 s
+SCALAR_STRIDE, WEIGHT_STRIDE = 10, 100  # sinks.tensorboard.every = 0.01 s, sinks.tensorboard.weights_every = 0.1 s
 FIG6 = ["experiment=fig6", f"sim.t_final={T_FINAL}"]
+#: fig6 with keys given as a number, a list and a null (each its default value): the run's hparams
+FIG6_GIVEN = [*FIG6, "update_law.gamma=100.0", "compensator.den=[1.0,42.6]", "actuator.limit=null"]
 #: gains that make the forward-Euler update law blow up within a second (gamma sigma dt = 10 > 2)
 DIVERGING = ["update_law.integrator=euler", "update_law.gamma=10000", "update_law.sigma=1"]
 
@@ -36,16 +45,30 @@ def accumulate(path) -> EventAccumulator:
     return acc
 
 
+def given(cfg, overrides) -> dict:
+    """The keys of ``overrides`` with their values as ``nnaug`` hands them to the TensorBoard sink (the keys
+    given on the command line): a group option by its name, a value as resolved, ``experiment`` always."""
+    out = {"experiment": None}
+    for override in overrides:
+        key, value = override.lstrip("+~").split("=", 1)
+        if key != "experiment" and key not in GROUPS:
+            value = OmegaConf.select(cfg, key)
+            value = OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
+        out[key] = value
+    return out
+
+
 def run(run_dir, overrides):
-    with hydra_compose(overrides) as cfg:
-        return cfg, nnaug.app.run(cfg, run_dir)
+    """The run of ``overrides`` into ``run_dir`` as the command runs it; ``(cfg, result)``."""
+    with hydra_compose(overrides) as cfg, RunRecord(run_dir, cfg.name) as record:
+        return cfg, pipeline.run(cfg, record, given(cfg, overrides))
 
 
 @pytest.fixture(scope="module")
 def fig6(tmp_path_factory):
     """A 2 s fig6 run (adaptive element on from 0 s) and its events."""
     run_dir = tmp_path_factory.mktemp("tb") / "fig6"
-    cfg, result = run(run_dir, FIG6)
+    cfg, result = run(run_dir, FIG6_GIVEN)
     return cfg, result, run_dir, accumulate(run_dir / "tb")
 
 
@@ -78,7 +101,8 @@ def test_weight_histograms_every_n_steps_match_the_weights(fig6):
     cfg, _, _, acc = fig6
     steps = range(0, N, WEIGHT_STRIDE)
     # same configuration, same seed: the loop gives the same weights again
-    traj, _ = nnaug.app.simulate(cfg, nnaug.app.build_loop(cfg), adaptive=True, weights_every=WEIGHT_STRIDE)
+    p = prepare(cfg)
+    traj, _ = simulate(p, simulator(p), adaptive=True, weights_every=WEIGHT_STRIDE)
     np.testing.assert_array_equal(np.round(traj.weight_times / DT), steps)
     assert list(traj.weights) == ["W"] and traj.weights["W"].shape[2] == cfg.approximator.n_centers
     assert_histograms_match(acc.Histograms(W_TAG), traj.weights["W"], steps)
@@ -90,9 +114,10 @@ def test_both_layers_of_the_single_hidden_layer_network_are_histogrammed(tmp_pat
     cfg, _ = run(tmp_path, ["experiment=fig6", f"sim.t_final={n * DT}", "approximator=shl"])
     acc = accumulate(tmp_path / "tb")
     assert {WEIGHTS.format("W"), WEIGHTS.format("V")} <= set(acc.Tags()["histograms"])
-    traj, _ = nnaug.app.simulate(cfg, nnaug.app.build_loop(cfg), adaptive=True, weights_every=WEIGHT_STRIDE)
+    p = prepare(cfg)
+    traj, _ = simulate(p, simulator(p), adaptive=True, weights_every=WEIGHT_STRIDE)
     V = traj.weights["V"]
-    assert V.shape == (n // WEIGHT_STRIDE, 1, nnaug.app.build_loop(cfg).features.n_eta, cfg.approximator.n_hidden)
+    assert V.shape == (n // WEIGHT_STRIDE, 1, p.blocks.features.n_eta(DT), cfg.approximator.n_hidden)
     for name in ("W", "V"):
         assert_histograms_match(acc.Histograms(WEIGHTS.format(name)), traj.weights[name], range(0, n, WEIGHT_STRIDE))
     assert np.abs(V[-1] - V[0]).max() > 1e-6  # the hidden layer adapts
@@ -102,7 +127,8 @@ def test_event_records_carry_tensorboards_checksums():
     from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c
 
     rng = np.random.default_rng(1)
-    records = [rng.integers(0, 256, size=n, dtype=np.uint8).tobytes() for n in (0, 1, 8, 8, 13, 300, 4096, 4097, 60_000, 255)]
+    sizes = (0, 1, 8, 8, 13, 300, 4096, 4097, 60_000, 255)
+    records = [rng.integers(0, 256, size=n, dtype=np.uint8).tobytes() for n in sizes]
     assert tblog.masked_crc32c(records).tolist() == [masked_crc32c(r) for r in records]
 
 
@@ -140,16 +166,22 @@ def test_end_of_run_figures_are_images(fig6):
         assert image.width > 300 and image.height > 300
 
 
-def test_hparams_are_the_flat_config_against_the_final_metrics(fig6):
+def test_hparams_are_the_given_keys_against_the_summary_metrics(fig6):
+    """The hparams are the keys the run was given (no longer the whole flat configuration): numbers as
+    numbers, a list as its text, null as "null"; the metrics are those of metrics.summary."""
     cfg, result, _, acc = fig6
     content = acc.PluginTagToContent("hparams")
     start = hparams_metadata.parse_session_start_info_plugin_data(content[hparams_metadata.SESSION_START_INFO_TAG])
-    flat = tblog.hparams(OmegaConf.to_container(cfg, resolve=True))
-    assert set(start.hparams) == {k for k, v in flat.items() if v is not None}
+    assert set(start.hparams) == {"experiment", "sim.t_final", "update_law.gamma", "compensator.den", "actuator.limit"}
     assert start.hparams["update_law.gamma"].number_value == cfg.update_law.gamma
-    assert start.hparams["name"].string_value == "fig6"
+    assert start.hparams["sim.t_final"].number_value == T_FINAL
+    assert start.hparams["experiment"].string_value == "fig6"
     assert start.hparams["compensator.den"].string_value == str(list(cfg.compensator.den))
+    assert start.hparams["actuator.limit"].string_value == "null"
     metrics = tblog.hparam_metrics(result)
+    assert result["summary"] == [["all", "rms_y_ynom"], ["settled", "rms_y_yc"]]  # fig6's metrics.summary
+    assert {f"metrics/{g}/{ph}/{m}" for g in ("phases", "baseline", "ratio") for ph, m in result["summary"]} \
+        | {"metrics/diverged", "metrics/w_norm_final"} == set(metrics)
     experiment = hparams_metadata.parse_experiment_plugin_data(content[hparams_metadata.EXPERIMENT_TAG])
     assert {m.name.tag for m in experiment.metric_infos} == set(metrics)
     assert "metrics/ratio/all/rms_y_ynom" in metrics and metrics["metrics/diverged"] == 0.0
@@ -166,9 +198,15 @@ def test_sweep_runs_line_up_as_one_run_each(tmp_path):
         run(tmp_path / job, ["experiment=fig6", "sim.t_final=0.3", f"update_law.gamma={gamma}"])
     mux = EventMultiplexer(size_guidance=STORE_EVERYTHING_SIZE_GUIDANCE).AddRunsFromDirectory(str(tmp_path))
     mux.Reload()
-    assert set(mux.Runs()) == {"0/tb", "1/tb"}
+    # beside each run, its linear controller alone (tb_linear_alone), without a session of its own
+    assert set(mux.Runs()) == {"0/tb", "1/tb", "0/tb_linear_alone", "1/tb_linear_alone"}
+    for name in ("0/tb_linear_alone", "1/tb_linear_alone"):
+        acc = mux.GetAccumulator(name)
+        with pytest.raises(KeyError, match="hparams"):
+            acc.PluginTagToContent("hparams")
+        assert "signals/y" in acc.Tags()["scalars"]
     gammas = {}
-    for name in mux.Runs():
+    for name in ("0/tb", "1/tb"):
         acc = mux.GetAccumulator(name)
         content = acc.PluginTagToContent("hparams")
         start = hparams_metadata.parse_session_start_info_plugin_data(content[hparams_metadata.SESSION_START_INFO_TAG])
@@ -181,16 +219,14 @@ def test_batch_members_are_logged_and_laid_out_side_by_side(tmp_path):
     B, n = 3, 500
     t = grid(n * DT)
     loop = make_loop()
-    traj = loop.run(t, square_wave(t, 0.2, 0.0, 0.4), torch.zeros_like(t), torch.ones_like(t, dtype=torch.bool),
-                    torch.ones_like(t, dtype=torch.bool), batch=B, weights_every=WEIGHT_STRIDE)
-    writer = tblog.open_writer(tmp_path)
-    try:
-        writer.add_custom_scalars(tblog.layout(B))
-        tblog.log_trajectory(writer, traj.signals, DT, 0.01)
-        tblog.log_weights(writer, traj.weight_times, traj.weights, DT)
-    finally:
-        writer.close()
-    acc = accumulate(tmp_path / "tb")
+    on = torch.ones_like(t, dtype=torch.bool)
+    traj = loop.run(Schedule(t, square_wave(t, 0.2, 0.0, 0.4), torch.zeros_like(t), on, on), batch=B,
+                    weights_every=WEIGHT_STRIDE)
+    folder = tmp_path / "tb"  # the events the TensorBoard sink writes of a batch
+    tblog.write_events(folder, [tblog.layout_event(B)], "layout")
+    tblog.write_events(folder, tblog.signal_events(traj.signals, DT, 0.01), "signals")
+    tblog.write_events(folder, tblog.weight_events(traj.weight_times, traj.weights, DT), "weights")
+    acc = accumulate(folder)
     tags = acc.Tags()["scalars"]
     assert set(tags) == {f"member_{b}/{tag}" for b in range(B) for tag in SCALARS}
     for b in range(B):
@@ -237,18 +273,21 @@ def test_diverged_run_keeps_its_events(tmp_path):
 
 
 def test_run_that_raises_keeps_what_it_logged(tmp_path, monkeypatch):
+    """A sink that raises (the plots): the sinks before it have written their files, the run's status says
+    failed with the sink and the reason (the traceback goes to the log), and the TensorBoard sink after it
+    never ran: its event files are written whole
+    from the finished run, so there is no half-written one (they used to be logged as the run went)."""
     def broken(*args, **kwargs):
         raise RuntimeError("plotting failed")
 
-    monkeypatch.setattr(nnaug.app, "error_figure", broken)
-    with pytest.raises(RuntimeError, match="plotting failed"):
-        run(tmp_path, FIG6)
-    acc = accumulate(tmp_path / "tb")
-    assert set(SCALARS) <= set(acc.Tags()["scalars"])
-    assert len(acc.Scalars("signals/y")) == N // SCALAR_STRIDE
-    assert len(acc.Histograms(W_TAG)) == N // WEIGHT_STRIDE
-    assert len(acc.Tensors("custom_scalars__config__")) == 1  # went through the writer: closed, so flushed
-    assert acc.Tags()["images"] == []  # logged after the figures: never reached
+    monkeypatch.setattr(nnaug.figures, "error_figure", broken)
+    run(tmp_path, FIG6)
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["status"] == "failed" and metrics["reason"] == "Plots: RuntimeError: plotting failed"
+    assert metrics["phases"]["all"]["rms_y_ynom"] > 0  # the metrics are kept
+    with np.load(tmp_path / "trajectory.npz") as z:
+        assert len(z["t"]) == N and np.isfinite(z["y"]).all()
+    assert not (tmp_path / "tb").exists() and not list(tmp_path.rglob(".tmp-*"))
 
 
 class Terminal(io.StringIO):
@@ -260,9 +299,8 @@ class Terminal(io.StringIO):
 def test_progress_bar_over_simulated_time_only_on_a_terminal(monkeypatch, stream, shown):
     err = stream()
     monkeypatch.setattr("sys.stderr", err)
-    monkeypatch.setattr(nnaug.app, "PROGRESS_DELAY", 0.0)
-    cfg = OmegaConf.create({"sim": {"t_final": 2.0, "dt": DT}})
-    with nnaug.app.progress_bar(cfg, "fig6") as progress:
+    monkeypatch.setattr(pipeline, "PROGRESS_DELAY", 0.0)
+    with pipeline.progress_bar(2.0, DT, "fig6") as progress:
         for k in (1000, 2000):
             time.sleep(0.15)  # tqdm redraws at most every 0.1 s
             progress(k, 2000)
@@ -270,9 +308,16 @@ def test_progress_bar_over_simulated_time_only_on_a_terminal(monkeypatch, stream
     assert shown or err.getvalue() == ""
 
 
-def test_simulate_reports_progress_to_the_end(compose_cfg):
+def test_simulate_reports_progress_to_the_end(compose_cfg, monkeypatch):
     cfg = compose_cfg(["experiment=fig6", "sim.t_final=0.5"])
     calls = []
-    nnaug.app.simulate(cfg, nnaug.app.build_loop(cfg), adaptive=True, progress=lambda k, T: calls.append((k, T)))
+
+    @contextlib.contextmanager
+    def progress_bar(t_final, dt, desc):  # the bar simulate shows, recording what the loop reports
+        yield lambda k, T: calls.append((k, T))
+
+    monkeypatch.setattr(pipeline, "progress_bar", progress_bar)
+    p = prepare(cfg)
+    simulate(p, simulator(p), adaptive=True)
     assert calls and calls[-1] == (500, 500)
     assert [k for k, _ in calls] == sorted(k for k, _ in calls)

@@ -14,13 +14,19 @@ import math
 import numpy as np
 import pytest
 import torch
+from helpers import naive_projection_step
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from helpers import naive_projection_step
 from nnaug.update_laws import EModification, Projection, SigmaModification
 
 DT = 1e-3
+
+
+def stacked(cls, **kw):
+    """A law with per-member gains: one law per member (a list in ``kw`` gives each member its value), stacked."""
+    n = max(len(v) for v in kw.values() if isinstance(v, list))
+    return cls.stack([cls(**{k: v[b] if isinstance(v, list) else v for k, v in kw.items()}) for b in range(n)])
 
 
 def coefficients(law, dt):
@@ -62,7 +68,7 @@ def test_pure_leakage_is_exponential_decay(gamma, sigma, n):
 
 def test_per_member_gains():
     gamma, sigma = [50.0, 100.0, 200.0], [0.5, 0.25, 1.0]
-    law = SigmaModification(gamma=gamma, sigma=sigma)
+    law = stacked(SigmaModification, gamma=gamma, sigma=sigma)
     a, c = coefficients(law, DT)
     assert a.shape == (3, 1)
     np.testing.assert_allclose(a[:, 0], np.exp(-np.multiply(gamma, sigma) * DT), rtol=1e-14)
@@ -125,7 +131,8 @@ def advance(law, params, y_ad, reg_f):
 
 
 def random_params(rng, B=3, n_w=6, n_eta=4, n_h=5, scale=1.0):
-    return [torch.as_tensor(scale * rng.normal(size=(B, n_w))), torch.as_tensor(scale * rng.normal(size=(B, n_eta, n_h)))]
+    return [torch.as_tensor(scale * rng.normal(size=(B, n_w))),
+            torch.as_tensor(scale * rng.normal(size=(B, n_eta, n_h)))]
 
 
 def column(x):
@@ -164,7 +171,8 @@ def test_e_mod_equals_sigma_mod_when_y_ad_magnitude_is_constant(integrator):
     with sigma, for W and V, over 2000 steps. Per-member y0, hence per-member sigma for e-mod."""
     sigma, y0 = 0.5, np.array([0.02, 0.3, 1.7])
     gamma, gamma_v = 100.0, 40.0
-    emod = EModification(gamma=gamma, gamma_v=gamma_v, sigma=list(sigma / y0), integrator=integrator)
+    emod = stacked(EModification, gamma=gamma, gamma_v=gamma_v, sigma=[float(s) for s in sigma / y0],
+                   integrator=integrator)
     smod = SigmaModification(gamma=gamma, gamma_v=gamma_v, sigma=sigma, integrator=integrator)
     emod.prepare(DT, 3)
     smod.prepare(DT, 3)
@@ -219,10 +227,10 @@ def test_euler_variants_one_step():
     y = rng.normal(size=(3, 1))
     reg = [torch.as_tensor(rng.normal(size=p.shape)) for p in params]
     for cls in (SigmaModification, EModification):
-        law = cls(gamma=gamma, gamma_v=gamma_v, sigma=sigma, integrator="euler")
+        law = stacked(cls, gamma=gamma, gamma_v=gamma_v, sigma=sigma, integrator="euler")
         law.prepare(dt, 3)
         new = advance(law, params, torch.as_tensor(y), reg)
-        exact = cls(gamma=gamma, gamma_v=gamma_v, sigma=sigma)
+        exact = stacked(cls, gamma=gamma, gamma_v=gamma_v, sigma=sigma)
         exact.prepare(dt, 3)
         assert not torch.allclose(advance(exact, params, torch.as_tensor(y), reg)[0], new[0], rtol=1e-3)
         for p, q, r, g in zip(params, new, reg, (gamma, gamma_v)):
@@ -230,7 +238,7 @@ def test_euler_variants_one_step():
             leak = S if cls is SigmaModification else S * np.abs(Y)
             ref = (1 - G * leak * dt) * p.numpy() - G * dt * Y * r.numpy()
             np.testing.assert_allclose(q.numpy(), ref, rtol=1e-13, atol=1e-15)
-    a, c = coefficients(SigmaModification(gamma=gamma, sigma=sigma, integrator="euler"), dt)
+    a, c = coefficients(stacked(SigmaModification, gamma=gamma, sigma=sigma, integrator="euler"), dt)
     np.testing.assert_allclose(a[:, 0], 1 - np.multiply(gamma, sigma) * dt, rtol=1e-14)
     np.testing.assert_allclose(c[:, 0], np.multiply(gamma, dt), rtol=1e-14)
 
@@ -255,7 +263,8 @@ def ball_points(rng, B, shape, bound, radius):
     radius 1 is in the ball whichever way the norm is rounded."""
     x = rng.normal(size=(B, *shape))
     flat = x.reshape(B, -1)
-    return (flat * (bound * radius[:, None] * (1 - 4e-16) / np.linalg.norm(flat, axis=1, keepdims=True))).reshape(x.shape)
+    scale = bound * radius[:, None] * (1 - 4e-16) / np.linalg.norm(flat, axis=1, keepdims=True)
+    return (flat * scale).reshape(x.shape)
 
 
 def norms(p):
@@ -296,8 +305,8 @@ def test_projection_bound_holds_on_adversarial_inputs(n_w, n_h, log_gain, log_w_
             reg = [torch.as_tensor(rng.normal(size=p.shape) * 1e100) for p in params]
         else:  # along -sign(y) W (outward, the update pushes W out) or +sign(y) W (inward)
             s = -1.0 if regressor == "outward" else 1.0
-            reg = [s * torch.sign(y_ad).view(-1, *[1] * (p.dim() - 1)) * (p + 1e-3 * torch.as_tensor(rng.normal(size=p.shape)))
-                   for p in params]
+            reg = [s * torch.sign(y_ad).view(-1, *[1] * (p.dim() - 1))
+                   * (p + 1e-3 * torch.as_tensor(rng.normal(size=p.shape))) for p in params]
         params = advance(law, params, y_ad, reg)
         for p, bound in zip(params, (w_max, v_max)):
             assert torch.isfinite(p).all()
@@ -316,7 +325,8 @@ def test_projection_is_plain_gradient_inside_inner_ball(eps):
     inner = 1 / math.sqrt(1 + eps)
     r = inner * rng.uniform(0, 1, B) ** 0.2
     r[0] = inner * (1 - 1e-12)
-    params = [torch.as_tensor(ball_points(rng, B, (9,), w_max, r)), torch.as_tensor(ball_points(rng, B, (4, 3), v_max, r))]
+    params = [torch.as_tensor(ball_points(rng, B, (9,), w_max, r)),
+              torch.as_tensor(ball_points(rng, B, (4, 3), v_max, r))]
     y = torch.as_tensor(rng.normal(size=(B, 1)))
     reg = [torch.as_tensor(rng.normal(size=p.shape) * 0.3) for p in params]
     new = advance(law, params, y, reg)
@@ -336,7 +346,8 @@ def test_projection_step_equals_direct_reimplementation():
     law = Projection(gamma=gains[0], gamma_v=gains[1], w_max=w_max, v_max=v_max, epsilon=eps)
     law.prepare(DT, B)
     r = np.concatenate([rng.uniform(0, 1, B // 2), rng.uniform(1 / math.sqrt(1 + eps), 1, B // 2 - 20), np.ones(20)])
-    params = [torch.as_tensor(ball_points(rng, B, (7,), w_max, r)), torch.as_tensor(ball_points(rng, B, (3, 4), v_max, r))]
+    params = [torch.as_tensor(ball_points(rng, B, (7,), w_max, r)),
+              torch.as_tensor(ball_points(rng, B, (3, 4), v_max, r))]
     y = torch.as_tensor(rng.normal(size=(B, 1)) * 10.0 ** rng.uniform(-2, 2, (B, 1)))
     reg = [torch.as_tensor(rng.normal(size=p.shape)) for p in params]
     new = advance(law, params, y, reg)
@@ -378,8 +389,8 @@ def remainder(law, params, targets, y_ad, reg, dt, gains):
         rate = ((q - p) / (g * dt)).reshape(B, -1).numpy()
         train = y_ad.numpy() * r.reshape(B, -1).numpy()
         L = (tilde * rate).sum(1) + (tilde * train).sum(1)
-        scale = np.linalg.norm(tilde, axis=1) * (np.linalg.norm(train, axis=1) + np.linalg.norm(p.reshape(B, -1).numpy(), axis=1)
-                                                  / (g * dt))
+        size = np.linalg.norm(train, axis=1) + np.linalg.norm(p.reshape(B, -1).numpy(), axis=1) / (g * dt)
+        scale = np.linalg.norm(tilde, axis=1) * size
         out.append((L, tilde, t.reshape(B, -1).numpy(), scale))
     return out
 
@@ -393,8 +404,10 @@ def test_leakage_sign_property(cls):
     law = cls(gamma=gains[0], gamma_v=gains[1], sigma=sigma, integrator="euler")
     law.prepare(dt, B)
     scale = 10.0 ** rng.uniform(-2, 2, (B, 1))
-    params = [torch.as_tensor(rng.normal(size=(B, 8)) * scale), torch.as_tensor(rng.normal(size=(B, 5, 4)) * scale[:, :, None])]
-    targets = [torch.as_tensor(rng.normal(size=p.shape) * rng.uniform(0, 3, (B,) + (1,) * (p.dim() - 1))) for p in params]
+    params = [torch.as_tensor(rng.normal(size=(B, 8)) * scale),
+              torch.as_tensor(rng.normal(size=(B, 5, 4)) * scale[:, :, None])]
+    targets = [torch.as_tensor(rng.normal(size=p.shape) * rng.uniform(0, 3, (B,) + (1,) * (p.dim() - 1)))
+               for p in params]
     y_ad = torch.as_tensor(rng.normal(size=(B, 1)))
     reg = [torch.as_tensor(rng.normal(size=p.shape)) for p in params]
     weight = np.ones(B) if cls is SigmaModification else np.abs(y_ad.numpy()[:, 0])

@@ -12,12 +12,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
-import nnaug.app
-from helpers import (console_script, eta_from_signals, finish, grid, hydra_compose, make_loop, naive_sigma_mod,
-                     rebuild_adaptive_path, run)
+from helpers import (
+    DT,
+    console_script,
+    eta_from_signals,
+    finish,
+    grid,
+    hydra_compose,
+    make_loop,
+    naive_sigma_mod,
+    rebuild_adaptive_path,
+    run,
+)
 from my_approximator import CosineFeatures, QuadraticFeatures
+
 from nnaug.features import DelayedIO
+from nnaug.interfaces import check_approximator
+from nnaug.run.pipeline import prepare, simulate, simulator
 
 TESTS = Path(__file__).resolve().parent
 T_FINAL = 2.0
@@ -53,7 +64,7 @@ def formula_path(sig, approximator, features, on):
     if isinstance(approximator, CosineFeatures):
         forward = naive_cosine(approximator.omega.numpy(), approximator.b.numpy())
     else:
-        forward = naive_quadratic(features.n_eta, approximator.scale)
+        forward = naive_quadratic(features.n_eta(DT), approximator.scale)
     params0 = [np.zeros(approximator.n_basis)]
     nu, w_norm, _ = rebuild_adaptive_path(sig, eta_from_signals(sig, features), on, forward,
                                           naive_sigma_mod(100.0, 0.5), params0)
@@ -63,10 +74,11 @@ def formula_path(sig, approximator, features, on):
 def in_process(overrides):
     """The same configuration through the compose API: (signals of member 0, loop)."""
     with hydra_compose([*COMMON, *overrides]) as cfg:
-        loop = nnaug.app.build_loop(cfg)
-        traj, _ = nnaug.app.simulate(cfg, loop, adaptive=True)
+        p = prepare(cfg)
+        loop = simulator(p)
+        traj, _ = simulate(p, loop, adaptive=True)
     assert traj.status == ["ok"]
-    return nnaug.app.member(traj.signals), loop
+    return traj.member(0).signals, loop
 
 
 @pytest.fixture(scope="module")
@@ -137,12 +149,12 @@ def test_cli_uncompilable_approximator_runs_as_python(cli_runs):
 @pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")
 @pytest.mark.parametrize("cls", [CosineFeatures, QuadraticFeatures])
 def test_script_and_python_give_the_same_run(cls, caplog):
-    """AugmentedLoop.script=True (compiled when TorchScript can, else plain Python with a warning) and
-    script=False give the same trajectory; only the uncompilable class warns."""
+    """engine="torchscript" (compiled when TorchScript can, else plain Python with a warning) and
+    engine="eager" give the same trajectory; only the uncompilable class warns."""
     features = DelayedIO()
     compiles = True
     try:
-        torch.jit.script(cls(features.n_eta))
+        torch.jit.script(cls(features.n_eta(DT)))
     except Exception:  # noqa: BLE001
         compiles = False
     assert compiles == (cls is CosineFeatures)  # what this test is about
@@ -150,10 +162,10 @@ def test_script_and_python_give_the_same_run(cls, caplog):
     y_c = torch.where(t >= 0.2, 0.3, 0.0).to(torch.float64)
     runs = {}
     for script in (True, False):
-        loop = make_loop(features=features, approximator=cls(features.n_eta))
-        loop.script = script
+        loop = make_loop(features=features, approximator=cls(features.n_eta(DT)))
+        loop.engine = "torchscript" if script else "eager"
         caplog.clear()
-        with caplog.at_level(logging.WARNING, logger="nnaug.loop"):
+        with caplog.at_level(logging.WARNING, logger="nnaug.sim.engines"):
             runs[script], traj = run(loop, t, y_c, 0.3 * torch.sin(15.7 * t), adaptive=True)
         warned = [r for r in caplog.records if "uncompiled" in r.getMessage()]
         assert traj.status == ["ok"] and len(warned) == (1 if script and not compiles else 0)
@@ -169,9 +181,9 @@ def test_fallback_warning_says_why(caplog):
     "Can't redefine method: forward", whatever the first reason was)."""
     features = DelayedIO()
     fresh = type("FreshQuadraticFeatures", (QuadraticFeatures,), {})
-    loop = make_loop(features=features, approximator=fresh(features.n_eta))
+    loop = make_loop(features=features, approximator=fresh(features.n_eta(DT)))
     t = grid(0.05)
-    with caplog.at_level(logging.WARNING, logger="nnaug.loop"):
+    with caplog.at_level(logging.WARNING, logger="nnaug.sim.engines"):
         run(loop, t, torch.zeros_like(t), adaptive=True)
     (record,) = [r for r in caplog.records if "uncompiled" in r.getMessage()]
     reason = record.getMessage().split("TorchScript failed", 1)[1].strip(" :()")
@@ -180,22 +192,21 @@ def test_fallback_warning_says_why(caplog):
 
 def test_unnamed_extra_parameter_is_refused_with_its_class():
     """A second adapted parameter without a name for its histograms: one line naming the class and
-    ``param_names``, before any sample is simulated."""
+    ``param_names``, before any sample is simulated (by the check the app runs on every block before it
+    simulates, and a user calls on a class of their own)."""
     features = DelayedIO()
 
     class TwoParameters(CosineFeatures):
         def init_params(self, batch, dtype, device):
             return [*super().init_params(batch, dtype, device), torch.zeros(batch, 2, dtype=dtype, device=device)]
 
-    loop = make_loop(features=features, approximator=TwoParameters(features.n_eta))
-    t = grid(0.05)
     with pytest.raises(ValueError, match=r"^TwoParameters.param_names=\('W',\): needs one name for each of its 2 "):
-        run(loop, t, torch.zeros_like(t), adaptive=True)
+        check_approximator(TwoParameters(features.n_eta(DT)), features.n_eta(DT))
 
 
 def test_output_of_the_wrong_shape_is_refused_with_its_class():
     """nu_ad as (B,) instead of the column (B, 1): one line naming the class and both shapes, before any
-    sample is simulated."""
+    sample is simulated (by the check the app runs on every block, as above)."""
     features = DelayedIO()
 
     class FlatOutput(CosineFeatures):
@@ -203,9 +214,7 @@ def test_output_of_the_wrong_shape_is_refused_with_its_class():
             nu_ad, regressors = super().forward(eta, params)
             return nu_ad.squeeze(1), regressors
 
-    loop = make_loop(features=features, approximator=FlatOutput(features.n_eta))
-    t = grid(0.05)
     message = ("FlatOutput.forward returned nu_ad (1,) and regressors [(1, 32)]: "
                "needs nu_ad (1, 1) and regressors shaped like the parameters, [(1, 32)]")
     with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
-        run(loop, t, torch.zeros_like(t), adaptive=True)
+        check_approximator(FlatOutput(features.n_eta(DT)), features.n_eta(DT))

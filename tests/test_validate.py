@@ -1,9 +1,9 @@
-"""Validation of the configuration (nnaug.validate): every rule refuses its bad values in one line
+"""Validation of the configuration (nnaug.run.schema, nnaug.run.validate, nnaug.run.batch and the blocks'
+constructors, all run by nnaug.run.pipeline.prepare): every rule refuses its bad values in one line
 that names the key, the value and what is allowed; the shipped configurations pass; random
 overrides are either refused that way or start a run, and never crash."""
 
 import re
-from fnmatch import fnmatchcase
 from pathlib import Path
 
 import pytest
@@ -12,14 +12,61 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from omegaconf.errors import OmegaConfBaseException
 
-from nnaug import app
-from nnaug.validate import RULES, ConfigError, _walk, resolve, validate
+from nnaug.rules import ConfigError
+from nnaug.run import pipeline
+from nnaug.run.config import config_dir, resolve
+from nnaug.run.schema import GROUPS, HYDRA_KEYS, INJECTED, target_params, walk_targets
+from nnaug.run.schema import KEYS as RUN_KEYS
 
-CONFIG_DIR = Path(app.config_dir())
+CONFIG_DIR = Path(config_dir())
 OPTIONS = sorted((p.parent.name, p.stem) for p in CONFIG_DIR.glob("*/*.yaml") if p.parent.name != "experiment")
 EXPERIMENTS = sorted(p.stem for p in (CONFIG_DIR / "experiment").glob("*.yaml"))
 #: a refusal: ``key=value: what is allowed`` or ``key: why``, on one line
 REFUSAL = re.compile(r"^[\w.\[\]@-]+(=[^\n]*)?: [^\n]+$")
+
+
+def validate(cfg):
+    """Everything a run checks before it simulates: keys, values, relations, the batch, the blocks."""
+    return pipeline.prepare(cfg)
+
+
+def _walk(node, path: str = ""):
+    """Every ``(dotted key, value)`` of a resolved configuration, groups and lists of groups included."""
+    if path:
+        yield path, node
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _walk(v, f"{path}.{k}" if path else str(k))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            if isinstance(v, dict):
+                yield from _walk(v, f"{path}.{i}")
+
+
+def _is_block(value) -> bool:
+    """A ``_target_`` node, or a list of them: a block with keys of its own, checked in its own node."""
+    nodes = value if isinstance(value, list) and value else [value]
+    return all(isinstance(v, dict) and "_target_" in v for v in nodes)
+
+
+def unruled(c: dict) -> list[str]:
+    """The keys of the resolved configuration ``c`` that no rule checks: a run's key not in schema.KEYS, or a key of a
+    block whose constructor argument has no rule (and whose value is not a block itself)."""
+    heads = {key.split(".")[0] for key in RUN_KEYS}
+    missing = [key for key, v in _walk({k: c[k] for k in heads}) if not isinstance(v, dict)
+               and not any(key == k or key.startswith(k + ".") for k in RUN_KEYS)]  # under batch.values, sinks: below
+    nodes = [(g, c[g]) for g in GROUPS] + [(f"sinks.{k}", v) for k, v in c["sinks"].items()]
+    for path, node in nodes:
+        for sub_path, sub in walk_targets(path, node):
+            _, params, _ = target_params(sub_path, sub)
+            for key, value in sub.items():
+                if key in HYDRA_KEYS or (sub_path == path and key in INJECTED.get(path, ())) or _is_block(value):
+                    continue
+                if value is None and key in params and params[key].default is None and not params[key].rules:
+                    continue  # an optional block left out (compensator.model: null)
+                if key not in params or not params[key].rules:
+                    missing.append(f"{sub_path}.{key}")
+    return missing
 
 
 def refusal(compose_cfg, overrides) -> str:
@@ -42,10 +89,11 @@ def test_every_group_option_is_valid(compose_cfg, group, option):
 
 @pytest.mark.parametrize("group, option", [("experiment", e) for e in EXPERIMENTS] + OPTIONS)
 def test_every_config_value_has_a_rule(compose_cfg, group, option):
-    """No key escapes validation: each value of each shipped option matches a rule of RULES."""
+    """No key escapes validation: each value of each shipped option has a rule, in nnaug.run.schema.KEYS for
+    the run's own keys, in the Annotated hints of its constructor for a block's."""
     c = resolve(compose_cfg([f"{group}={option}"]))
-    missing = [k for k, v in _walk(c) if not isinstance(v, dict) and not any(fnmatchcase(k, p) for p in RULES)]
-    assert not missing, f"no rule in nnaug.validate.RULES for {missing}"
+    missing = unruled(c)
+    assert not missing, f"no rule for {missing}"
 
 
 BAD = [  # (override, expected start of the one-line refusal)
@@ -73,7 +121,7 @@ BAD = [  # (override, expected start of the one-line refusal)
     ("baseline=null", "baseline=null: must be true or false"),
     ("metrics.frequencies=[-1]", "metrics.frequencies=[-1]: must be a list, each a finite number > 0"),
     ("metrics.frequencies=[5000]", "metrics.frequencies=[5000]: each must be below pi/sim.dt = 3142 rad/s"),
-    ("tensorboard.every=0", "tensorboard.every=0: must be a finite number > 0"),
+    ("sinks.tensorboard.every=0", "sinks.tensorboard.every=0: must be a finite number > 0"),
     ("checks.strict=maybe", "checks.strict='maybe': must be true or false"),
     ("checks.r=0", "checks.r=0: must be an integer in [1, 10]"),
     ("plant.J=0", "plant.J=0: must be a finite number > 0, or a list of 3 such"),
@@ -86,7 +134,7 @@ BAD = [  # (override, expected start of the one-line refusal)
     ("plant.output_disk=4", "plant.output_disk=4: must be one of 1, 2, 3"),
     ("plant.output_disk=true", "plant.output_disk=true: must be one of 1, 2, 3"),
     ("plant.integrator=euler", "plant.integrator='euler': must be one of 'rk4', 'zoh'"),
-    ("plant.J=1e-320", "plant: its dynamics are not finite"),
+    ("plant.J=1e-320", "plant: the dynamics of TorsionalPendulum are not finite"),
     ("model.K_n=0", "model.K_n=0: must be a finite number != 0"),
     ("model.c=-1", "model.c=-1: must be a finite number >= 0"),
     ("controller.K1=-1", "controller.K1=-1: must be a finite number >= 0"),
@@ -97,31 +145,35 @@ BAD = [  # (override, expected start of the one-line refusal)
     ("features.delay=0.1005", "features.delay=0.1005: must be a positive multiple of sim.dt=0.001"),
     ("features.delay=0", "features.delay=0: must be a finite number > 0"),
     ("features.n_u=-1", "features.n_u=-1: must be an integer in [0, 1000]"),
-    ("features.delay=20000", "features.delay=20000: must be <= 1666.67 s: the window of 6 delays holds at most"),
+    ("features.delay=20000", "features: eta reaches 100000000 samples back; at most 1e+07"),
     ("features.n_y=1.5", "features.n_y=1.5: must be an integer"),
-    ("features.scale_x_m=[1,1,1]", "features.scale_x_m=[1, 1, 1]: must have at most one entry per model state (2)"),
+    ("features.scale_x_m=[1,1,1]", "DelayedIO: eta reads 'x_m[2]', not a loop signal; available: "),  # 2 states
     ("features.scale_u=0", "features.scale_u=0: must be a finite number > 0"),
     ("approximator.n_centers=0", "approximator.n_centers=0: must be an integer in [1, 10000]"),
     ("approximator.width=0", "approximator.width=0: must be a finite number > 0"),
     ("update_law.gamma=-1", "update_law.gamma=-1: must be a finite number >= 0"),
-    ("update_law.gamma=[50,100]", "update_law.gamma=[50, 100]: must be one value, or one a member (1: sim.batch"),
-    ("sim.batch=0", "sim.batch=0: must be an integer in [1, 10000000]"),
-    ("sim.batch=400", "sim.batch=400: must be <= 333: at most 1e+07 recorded samples of all members"),
+    # a block describes one member: per-member values are batch.values (sim.batch is gone)
+    ("update_law.gamma=[50,100]", "update_law.gamma=[50, 100]: must be a finite number >= 0"),
+    ("+batch.values={seed:[]}", "batch.values.seed: empty; allowed a list"),
+    ("+batch.values={seed:'range(0, 400)'}", "batch.values='400 members': at most 333 members of 30000 recorded "
+                                              "samples: at most 1e+07 recorded samples in all"),
+    ("+batch.values={update_law.gamma:[50,-1]}", "batch.values.update_law.gamma=-1: must be a finite number >= 0 "
+                                                  "(value 1 of [50, -1])"),
     ("sim.record_every=0", "sim.record_every=0: must be an integer in [1, 10000000]"),
     ("batch.mode=cross", "batch.mode='cross': must be one of 'grid', 'zip'"),
-    ("+batch.values={plant.K:[1,2]}", "batch.values.plant.K: not a per-member parameter"),
+    ("+batch.values={plant.output_disk:[2,3]}", "batch.values.plant.output_disk: not a per-member key"),
     ("batch.rank_phase=nope", "batch.rank_phase='nope': must be null or a phase of the scenario: all, last_period"),
     ("update_law.sigma=-0.5", "update_law.sigma=-0.5: must be a finite number >= 0"),
     ("update_law.integrator=rk4", "update_law.integrator='rk4': must be one of 'exact', 'euler'"),
     ("scenario.linear_on=-1", "scenario.linear_on=-1: must be a finite number >= 0"),
     ("scenario.adaptive_windows=[[5,1]]", "scenario.adaptive_windows=[[5, 1]]: must be a list of intervals"),
-    ("scenario.phases.all=[3,1]", "scenario.phases.all=[3, 1]: must be an interval"),
+    ("scenario.phases.all=[3,1]", "scenario.phases={'all': [3, 1], "),  # the phases' rule: one key, the group
     ("scenario.command.period=0", "scenario.command.period=0: must be a finite number > 0"),
-    ("scenario.command.high=inf", "scenario.command.high=inf: must be a finite number, a string"),
+    ("scenario.command.high=inf", "scenario.command.high=inf: must be a finite number"),
     ("sim.dt=${oops}", "sim.dt: cannot be resolved (Interpolation key 'oops' not found)"),
     ("sim.dt=???", "sim.dt: cannot be resolved (Missing mandatory value"),
     ("~sim.dt", "sim.dt: missing; it must be a finite number > 0"),
-    ("+plant.foo=1", "plant: cannot be built (TypeError: TorsionalPendulum.__init__() got an unexpected keyword"),
+    ("+plant.foo=1", "plant.foo: unknown key; did you mean plant.K? (the keys of TorsionalPendulum: J, K, B"),
 ]
 
 
@@ -146,8 +198,10 @@ def test_bad_scenario_value_is_refused(compose_cfg, override, expected):
 GOOD = ["sim.dt=0.002", "sim.dt=0.01", "sim.divergence_bound=null", "sim.divergence_bound=inf", "sim.dtype=float32",
         "sim.t_final=1e4", "seed=123456789", "actuator.limit=0.3", "actuator.limit=null", "plant.J=[0.01,0.02,0.03]",
         "plant.output_disk=2", "controller.K1=0", "checks.r=1", "spr.T=[1,-1]", "features.n_u=0",
-        "features.scale_x_m=[1.0]", "update_law.gamma=1e12", "update_law.gamma=[100]", "update_law.gamma=0",
-        "sim.batch=2", "update_law.gamma=[50,100] sim.batch=2", "+batch.values={update_law.gamma:[50,100,200]}",
+        "features.scale_x_m=[1.0]", "update_law.gamma=1e12", "+batch.values={update_law.gamma:[100]}",
+        "update_law.gamma=0", "+batch.values={seed:[0,1]}",
+        "batch.mode=zip +batch.values={update_law.gamma:[50,100],seed:[0,1]}",
+        "+batch.values={update_law.gamma:[50,100,200]}", "+batch.values={plant.K:[1,2]}",
         "scenario.adaptive_windows=[[0,inf]]"]
 
 
@@ -232,14 +286,14 @@ def test_random_overrides_are_refused_or_run(compose_cfg, tmp_path, overrides):
     except (HydraException, OmegaConfBaseException):
         return  # Hydra's own error (a value its grammar or a typed node refuses)
     try:
-        validate(cfg)
+        p = validate(cfg)
     except ConfigError as err:
         msg = str(err)
         assert REFUSAL.match(msg), msg
         return
-    app.check_design(cfg)
-    cfg.sim.t_final = min(cfg.sim.t_final, 20 * cfg.sim.dt)
-    loop = app.build_loop(cfg)
-    loop.script = False  # compiling each of many short runs costs more than running them
-    traj, _ = app.simulate(cfg, loop, adaptive=cfg.adaptive.enabled)
+    pipeline.design(p)
+    p.c["sim"]["t_final"] = min(p.c["sim"]["t_final"], 20 * p.dt)
+    loop = pipeline.simulator(p)
+    loop.engine = "eager"  # compiling each of many short runs costs more than running them
+    traj, _ = pipeline.simulate(p, loop, adaptive=p.c["adaptive"]["enabled"])
     assert traj.status[0] in ("ok", "diverged") and len(traj.signals["t"]) >= 1

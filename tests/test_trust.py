@@ -1,0 +1,298 @@
+"""Runs whose reported status, configuration and trajectory can be trusted (issue 12): each defect found by
+trying to break nnaug, through the real console scripts in subprocesses, killed and signalled where it
+matters, with a small full disk and a read-only one where the test can make them (root: tmpfs)."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import console_script
+
+from nnaug.run import status
+
+#: a run that provably cannot finish before it is signalled: the most samples a run may have, thinly recorded
+ENDLESS = ["sim.t_final=10000", "sim.record_every=1000", "baseline=false", "sinks.tensorboard.weights_every=0"]
+
+
+def nnaug(*args, cwd=None, program="nnaug", timeout=300) -> subprocess.CompletedProcess:
+    return subprocess.run([*console_script(program), *args], capture_output=True, text=True, cwd=cwd, timeout=timeout)
+
+
+def metrics(run_dir: Path) -> dict:
+    return json.loads((run_dir / "metrics.json").read_text())
+
+
+def one_line(stderr: str) -> str:
+    """The command's own line on stderr (Hydra's and nnaug's log lines start with '[')."""
+    lines = [line for line in stderr.splitlines() if line.startswith(("nnaug", "nnaug-check", "nnaug-reproduce"))]
+    assert len(lines) == 1, stderr
+    return lines[0]
+
+
+def start(args, run_dir: Path, program="nnaug") -> subprocess.Popen:
+    """A command started in the background, returned once its run directory says ``running``."""
+    proc = subprocess.Popen([*console_script(program), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    marker = run_dir / "metrics.json"
+    while not (marker.is_file() and status.read(run_dir).get("status") == "running"):
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.02)  # polling for the marker, not a guess at how fast the run is
+    return proc
+
+
+# 1 -------------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("baseline", [False, True])
+def test_recording_every_nth_sample_is_a_finished_run(tmp_path, baseline):
+    """``sim.record_every > 1``: the run is ok (exit 0), records every 10th sample, and runs its baseline."""
+    r = nnaug("experiment=fig6", "sim.t_final=2", f"baseline={str(baseline).lower()}", "sim.record_every=10",
+              f"hydra.run.dir={tmp_path}")
+    assert r.returncode == 0, r.stderr
+    m = metrics(tmp_path)
+    assert m["status"] == "ok" and m["t_end"] == pytest.approx(1.99)
+    traj = np.load(tmp_path / "trajectory.npz")
+    assert len(traj["t"]) == 200 and np.allclose(np.diff(traj["t"]), 0.01)
+    assert (tmp_path / "baseline.npz").is_file() == baseline and ("baseline" in m) == baseline
+
+
+# 2 -------------------------------------------------------------------------------------------------------
+
+def test_a_member_that_diverges_leaves_the_others_as_they_would_be_alone(tmp_path):
+    """Member 0 diverges, member 1 runs to the end with the very trajectory it has alone; the batch is
+    ``partly_diverged`` (exit 3) whatever ``batch.best``."""
+    common = ["experiment=fig6", "sim.t_final=6", "update_law.integrator=euler", "baseline=false"]
+    r = nnaug(*common, "+batch.values={update_law.gamma: [1e12, 100]}", "batch.best=0",
+              f"hydra.run.dir={tmp_path / 'batch'}")
+    assert r.returncode == 3, r.stderr
+    m = metrics(tmp_path / "batch")
+    assert m["status"] == "partly_diverged" and m["n_diverged"] == 1 and m["member_shown"] == 1
+    first, second = m["members"]
+    assert first["status"] == "diverged" and first["t_diverged"] < 14.01
+    assert second["status"] == "ok" and second["t_diverged"] is None and second["t_end"] == pytest.approx(5.999)
+    alone = nnaug(*common, "update_law.gamma=100", f"hydra.run.dir={tmp_path / 'alone'}")
+    assert alone.returncode == 0, alone.stderr
+    batch, single = np.load(tmp_path / "batch" / "trajectory.npz"), np.load(tmp_path / "alone" / "trajectory.npz")
+    for key in ("y", "u", "w_norm", "nu_ad"):
+        np.testing.assert_allclose(batch[key][1], single[key], rtol=1e-12, atol=1e-12 * np.abs(single[key]).max(),
+                                   err_msg=key)
+    k = int(np.searchsorted(batch["t"], first["t_diverged"]))
+    assert np.isnan(batch["y"][0, k:]).all() and np.isfinite(batch["y"][0, :k]).all()
+
+
+# 3, 4, 5, 6, 7, 15: refusals before anything is simulated -------------------------------------------------
+
+REFUSED = {
+    "rank_by": (["+batch.values={seed: [0, 1]}", "batch.rank_by=foo"], "batch.rank_by='foo': must be a metric"),
+    "rank_phase": (["batch.rank_phase=nope"], "batch.rank_phase='nope': must be null or a phase"),
+    "seed_negative": (["+batch.values={seed: [-1, 1]}"], "batch.values.seed=-1: must be an integer"),
+    "seed_fraction": (["+batch.values={seed: [0.5]}"], "batch.values.seed=0.5: must be an integer"),
+    "seed_bool": (["+batch.values={seed: [true]}"], "batch.values.seed=true: must be an integer"),
+    "gamma_inf": (["+batch.values={update_law.gamma: [inf, 1]}"],
+                  "batch.values.update_law.gamma=inf: must be a finite"),
+    "gamma_negative": (["+batch.values={update_law.gamma: [-1, 1]}"], "batch.values.update_law.gamma=-1: must be"),
+    "width_zero": (["+batch.values={approximator.width: [0, 1]}"], "batch.values.approximator.width=0: must be"),
+    "not_per_member": (["+batch.values={approximator.n_centers: [3, 4]}"],
+                       "batch.values.approximator.n_centers: not a per-member key"),
+    "range_step_zero": (["+batch.values={seed: 'range(0,3,0)'}"], "the step of a range must be != 0"),
+    "range_huge": (["+batch.values={seed: 'range(0,1e9)'}"], "gives 1e+09 values; at most 1e+06 members"),
+    "range_words": (["+batch.values={seed: 'range(a,b)'}"], "batch.values.seed='range(a,b)': the arguments must be"),
+    "grid_huge": (["+batch.values={seed: 'range(0,2000)', update_law.gamma: 'linspace(1,2,2000)'}"],
+                  "the grid has 4e+06 members"),
+    "not_an_approximator": (["~approximator", "+approximator._target_=collections.OrderedDict"],
+                            "approximator: OrderedDict is not a nnaug.interfaces.Approximator"),
+    "unknown_plus_key": (["+adaptive.enable=false"], "adaptive.enable: unknown key; did you mean adaptive.enabled?"),
+    "unknown_sim_key": (["+sim.dtt=0.01"], "sim.dtt: unknown key; did you mean sim.dt?"),
+    "unknown_checks_key": (["+checks.strictt=false"], "checks.strictt: unknown key; did you mean checks.strict?"),
+    "unknown_block_key": (["+approximator.n_centerz=3"],
+                          "approximator.n_centerz: unknown key; did you mean approximator.n_centers?"),
+    "empty_eta": (["features.n_u=0", "features.n_y=0", "features.bias=false", "features.scale_x_m=[]"],
+                  "features.n_y=0: must leave eta at least one entry"),
+}
+
+
+@pytest.mark.parametrize("case", REFUSED, ids=list(REFUSED))
+def test_a_bad_configuration_is_refused_in_one_line_before_anything_is_simulated(tmp_path, case):
+    args, message = REFUSED[case]
+    r = nnaug("experiment=fig6", "sim.t_final=2", *args, f"hydra.run.dir={tmp_path}")
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    line = one_line(r.stderr)
+    assert message in line and "Traceback" not in r.stderr
+    m = metrics(tmp_path)
+    assert m["status"] == "invalid" and message in m["reason"]
+    assert not (tmp_path / "trajectory.npz").exists()
+
+
+def test_an_unknown_key_without_plus_is_hydras_refusal_in_one_line(tmp_path):
+    r = nnaug("experiment=fig6", "adaptive.enable=false", f"hydra.run.dir={tmp_path}")
+    assert r.returncode == 1
+    assert "adaptive.enable: unknown key; did you mean adaptive.enabled?" in one_line(r.stderr)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["approximator=foo"], "Could not find 'approximator/foo'; Available options in 'approximator': rbf, shl"),
+    (["experiment=fig77"], "Could not find 'experiment/fig77'"),
+])
+def test_an_unknown_group_option_is_hydras_refusal_in_one_line(tmp_path, args, message):
+    r = nnaug(*args, f"hydra.run.dir={tmp_path}")
+    assert r.returncode == 1 and message in one_line(r.stderr)
+
+
+# 8 -------------------------------------------------------------------------------------------------------
+
+def test_runs_started_together_get_their_own_directories(tmp_path):
+    """Two runs started in the same second with the default run directory write to two directories."""
+    args = ["experiment=fig6", "sim.t_final=0.5", "baseline=false", "~sinks.tensorboard", "~sinks.plots"]
+    procs = [subprocess.Popen([*console_script(), *args], cwd=tmp_path, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    assert [p.wait(timeout=120) for p in procs] == [0, 0]
+    dirs = sorted((tmp_path / "runs" / "fig6").iterdir())
+    assert len(dirs) == 2 and all(metrics(d)["status"] == "ok" for d in dirs)
+
+
+def test_a_reused_directory_is_emptied_of_the_earlier_run(tmp_path):
+    """A run directory given again: the new run's files only (no stale baseline.npz beside a linear run)."""
+    assert nnaug("experiment=fig6", "sim.t_final=0.5", f"hydra.run.dir={tmp_path}").returncode == 0
+    assert (tmp_path / "baseline.npz").is_file()
+    assert nnaug("experiment=fig6", "sim.t_final=0.5", "adaptive.enabled=false",
+                 f"hydra.run.dir={tmp_path}").returncode == 0
+    assert not (tmp_path / "baseline.npz").exists() and metrics(tmp_path)["status"] == "ok"
+
+
+def test_a_directory_in_use_is_refused(tmp_path):
+    """A second run in the directory of a run still going is refused (exit 4); the first is not disturbed."""
+    first = start(["experiment=fig6", *ENDLESS, f"hydra.run.dir={tmp_path}"], tmp_path)
+    try:
+        second = nnaug("experiment=fig6", "sim.t_final=0.5", f"hydra.run.dir={tmp_path}")
+        assert second.returncode == 4 and "another run is using this directory" in one_line(second.stderr)
+        assert status.read(tmp_path)["status"] == "running"
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.communicate(timeout=120)
+    assert metrics(tmp_path)["status"] == "interrupted"
+
+
+# 10, 12: signals ----------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("signals", [[signal.SIGINT], [signal.SIGTERM], [signal.SIGINT, signal.SIGINT]],
+                         ids=["SIGINT", "SIGTERM", "twice"])
+def test_a_signalled_run_always_leaves_its_status(tmp_path, signals):
+    """One signal: the run stops after its chunk and writes what it has; a second: at once. Either way the
+    run's status is ``interrupted`` (exit 130)."""
+    proc = start(["experiment=fig7", *ENDLESS, "scenario.adaptive_windows=[[14,10000]]", f"hydra.run.dir={tmp_path}"],
+                 tmp_path)
+    for s in signals:
+        proc.send_signal(s)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    m = metrics(tmp_path)
+    assert m["status"] == "interrupted"
+    if len(signals) == 1:
+        traj = np.load(tmp_path / "trajectory.npz")
+        assert 0 <= m["t_end"] < 9999 and len(traj["t"]) >= 1
+
+
+def test_a_killed_run_says_running_with_its_dead_process(tmp_path):
+    proc = start(["experiment=fig7", *ENDLESS, f"hydra.run.dir={tmp_path}"], tmp_path)
+    proc.kill()
+    proc.communicate(timeout=60)
+    assert metrics(tmp_path)["status"] == "running" and metrics(tmp_path)["pid"] == proc.pid
+    assert status.read(tmp_path)["status"] == status.KILLED
+
+
+def test_reproduce_writes_its_report_when_signalled_and_exits_by_its_runs(tmp_path):
+    out = tmp_path / "report"
+    proc = start(["--out", str(out), "--only", "fig6", "fig7", *ENDLESS], out / "runs" / "fig6", "nnaug-reproduce")
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    report = (out / "report.md").read_text()
+    assert "**fig7** (Fig. 7)" in report and "Not run: interrupted" in report
+    assert metrics(out / "runs" / "fig6")["status"] == "interrupted"
+
+
+def test_reproduce_exit_status_follows_its_runs(tmp_path):
+    """A diverged experiment exits 3; overrides after ``--only`` apply; ``--out`` naming a file is refused."""
+    r = nnaug("--out", str(tmp_path / "o"), "--only", "fig6", "sim.t_final=2", "update_law.integrator=euler",
+              "update_law.gamma=1e12", program="nnaug-reproduce")
+    assert r.returncode == 3, r.stderr
+    assert metrics(tmp_path / "o" / "runs" / "fig6")["status"] == "diverged"
+    (tmp_path / "file").write_text("")
+    r = nnaug("--out", str(tmp_path / "file"), "--only", "fig6", program="nnaug-reproduce")
+    assert r.returncode == 2 and "exists and is not a folder" in r.stderr and "Traceback" not in r.stderr
+
+
+# 9, 11: the environment -------------------------------------------------------------------------------
+
+@contextlib.contextmanager
+def tmpfs(path: Path, size: str):
+    """A tmpfs of ``size`` at ``path`` (root only)."""
+    if os.geteuid() != 0 or sys.platform != "linux":
+        pytest.skip("needs root to mount a tmpfs")
+    path.mkdir(parents=True, exist_ok=True)
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)]).returncode:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        yield path
+    finally:
+        subprocess.run(["umount", "-l", str(path)])
+
+
+def test_a_full_disk_fails_the_run_with_its_cause(tmp_path):
+    """The outputs do not fit: status ``failed`` with the cause in metrics.json, exit 4, one line; no file is
+    left half-written."""
+    with tmpfs(tmp_path / "disk", "1m") as disk:
+        run_dir = disk / "run"
+        r = nnaug("experiment=fig7", "sim.t_final=20", f"hydra.run.dir={run_dir}")
+        assert r.returncode == 4, r.stderr
+        assert "No space left on device" in one_line(r.stderr)
+        m = metrics(run_dir)
+        assert m["status"] == "failed" and "No space left on device" in m["reason"]
+        assert not [p for p in run_dir.rglob(".tmp-*")]
+        for npz in run_dir.glob("*.npz"):
+            np.load(npz)  # whole, if there at all
+
+
+def test_a_read_only_directory_is_one_line(tmp_path):
+    with tmpfs(tmp_path / "disk", "4m") as disk:
+        (disk / "run").mkdir()
+        subprocess.run(["mount", "-o", "remount,ro", str(disk)], check=True)
+        r = nnaug("experiment=fig6", "sim.t_final=1", f"hydra.run.dir={disk / 'run'}")
+        assert r.returncode == 4
+        assert "Read-only file system" in one_line(r.stderr) and str(disk / "run") in one_line(r.stderr)
+
+
+def test_a_run_directory_under_a_file_is_one_line(tmp_path):
+    (tmp_path / "file").write_text("")
+    r = nnaug("experiment=fig6", "sim.t_final=1", f"hydra.run.dir={tmp_path / 'file' / 'run'}")
+    assert r.returncode == 4 and "Not a directory" in one_line(r.stderr)
+
+
+# 13 ------------------------------------------------------------------------------------------------------
+
+def test_divergence_is_found_when_the_weights_blow_up(monkeypatch, compose_cfg):
+    """The weights blow up long before the loop states do: the run diverges at the first sample with a
+    non-finite weight norm, measured against the same run with divergence detection switched off."""
+    from nnaug.run import pipeline
+    from nnaug.sim import driver
+
+    cfg = compose_cfg(["experiment=fig6", "sim.t_final=4", "update_law.gamma=1e6", "update_law.integrator=euler",
+                       "sim.dt=0.01", "sim.divergence_bound=null"])
+    p = pipeline.prepare(cfg)
+    sim = pipeline.simulator(p)
+    found, _ = pipeline.simulate(p, sim, True)
+    with monkeypatch.context() as m:
+        m.setattr(driver, "_first_bad", lambda x, live, bound: {})
+        free, _ = pipeline.simulate(p, sim, True)
+    first_inf = np.flatnonzero(~np.isfinite(free.signals["w_norm"][0]))[0]
+    states_blow = np.flatnonzero(~np.isfinite(free.signals["y"][0]))[0]
+    assert first_inf < states_blow  # what this test is about: the states follow much later
+    assert found.status == ["diverged"] and found.t_diverged[0] <= free.signals["t"][first_inf] + 1e-9
