@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -119,16 +120,21 @@ REFUSED = {
 }
 
 
-@pytest.mark.parametrize("case", REFUSED, ids=list(REFUSED))
-def test_a_bad_configuration_is_refused_in_one_line_before_anything_is_simulated(tmp_path, case):
-    args, message = REFUSED[case]
-    r = nnaug("experiment=fig6", "sim.t_final=2", *args, f"hydra.run.dir={tmp_path}")
-    assert r.returncode == 2, (r.stdout, r.stderr)
-    line = one_line(r.stderr)
-    assert message in line and "Traceback" not in r.stderr
-    m = metrics(tmp_path)
-    assert m["status"] == "invalid" and message in m["reason"]
-    assert not (tmp_path / "trajectory.npz").exists()
+def test_a_bad_configuration_is_refused_in_one_line_before_anything_is_simulated(tmp_path):
+    """Each case of :data:`REFUSED`: exit 2, the one line on stderr, status ``invalid`` with the same reason,
+    nothing simulated (the commands run two at a time)."""
+    def refused(case):
+        args, message = REFUSED[case]
+        run_dir = tmp_path / case
+        r = nnaug("experiment=fig6", "sim.t_final=2", *args, f"hydra.run.dir={run_dir}")
+        assert r.returncode == 2, (case, r.stdout, r.stderr)
+        assert message in one_line(r.stderr) and "Traceback" not in r.stderr, (case, r.stderr)
+        m = metrics(run_dir)
+        assert m["status"] == "invalid" and message in m["reason"], (case, m)
+        assert not (run_dir / "trajectory.npz").exists(), case
+
+    with ThreadPoolExecutor(2) as pool:
+        list(pool.map(refused, REFUSED))
 
 
 def test_an_unknown_key_without_plus_is_hydras_refusal_in_one_line(tmp_path):
