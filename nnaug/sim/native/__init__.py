@@ -1,0 +1,234 @@
+"""The native engine: the per-sample work of the built-in blocks as one C++ kernel (``kernel.cpp`` beside this
+file), compiled on first use with the system's C++ compiler, cached on disk, loaded with ``ctypes`` and
+called once per run of samples with the raw pointers of the driver's own buffers.
+
+The kernel does what :meth:`nnaug.sim.stepper.Stepper.forward` does, for the Gaussian RBF approximator, the
+σ-modification, e-modification and projection laws, any SPR filter, Coulomb + stiction friction and the
+saturation; :func:`unsupported` says why a loop is not one of these (it then runs on torch). Members are
+independent within a run of samples, so they are shared out between threads and each runs all its samples
+with its state in cache; the results do not depend on the number of threads.
+
+The library is cached in ``$NNAUG_CACHE_DIR`` (default ``~/.cache/nnaug``) under a hash of the source, the
+flags, the compiler and the CPU, so a cache shared by machines of different CPUs keeps one build each.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import torch
+
+from nnaug.approximators import GaussianRBF
+from nnaug.plant import CoulombStiction
+from nnaug.sim.stepper import NoFriction
+from nnaug.update_laws import EModification, Projection, SigmaModification
+
+__all__ = ["unsupported", "library", "NativeStepper", "SOURCE", "FLAGS"]
+
+SOURCE = Path(__file__).with_name("kernel.cpp")
+#: -ffast-math lets gcc call libmvec's vector exp and reassociate; -fno-finite-math-only keeps NaN and Inf
+#: (divergence is found by them). Compiled with these, linked without: linked with -ffast-math, gcc adds
+#: crtfastmath.o, which would flush subnormals for the whole process (torch included) when loaded
+FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-ffast-math", "-fno-finite-math-only", "-fopenmp-simd",
+         "-fPIC", "-std=c++17", "-pthread")
+LAWS = {SigmaModification: 0, EModification: 1, Projection: 2}
+
+
+def unsupported(stepper, device: torch.device) -> str | None:
+    """Why the native kernel cannot run this stepper's blocks (None: it can)."""
+    if device.type != "cpu":
+        return f"it runs on the CPU, not {device.type}"
+    if type(stepper.approximator) is not GaussianRBF:
+        return f"it has no {type(stepper.approximator).__name__} (only GaussianRBF)"
+    if type(stepper.update_law) not in LAWS:
+        return f"it has no {type(stepper.update_law).__name__} (only {', '.join(c.__name__ for c in LAWS)})"
+    if type(stepper.friction) not in (NoFriction, CoulombStiction):
+        return f"it has no {type(stepper.friction).__name__} (only CoulombStiction)"
+    return None
+
+
+def _cache() -> Path:
+    root = os.environ.get("NNAUG_CACHE_DIR") or os.path.join(os.environ.get("XDG_CACHE_HOME", "~/.cache"), "nnaug")
+    return Path(root).expanduser()
+
+
+def _cpu() -> str:
+    """What the build depends on besides the source and flags (``-march=native``)."""
+    try:
+        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags"))
+    except (OSError, StopIteration):
+        flags = ""
+    return f"{platform.machine()} {platform.processor()} {flags}"
+
+
+@functools.cache
+def library(sizes: tuple[tuple[str, int], ...]) -> ctypes.CDLL:
+    """The kernel compiled for the problem's ``sizes`` (``NNAUG_<NAME>`` constants, so that its small loops
+    unroll), built and cached on first use; ``RuntimeError`` with the reason when it cannot be."""
+    cxx = os.environ.get("CXX") or shutil.which("c++") or shutil.which("g++")
+    if cxx is None:
+        raise RuntimeError("no C++ compiler (c++, g++ or $CXX) on the PATH")
+    version = subprocess.run([cxx, "--version"], capture_output=True, text=True).stdout.splitlines()[:1]
+    defines = [f"-DNNAUG_{name.upper()}={value}" for name, value in sizes]
+    key = hashlib.sha256("\0".join([SOURCE.read_text(), *FLAGS, *defines, *version, _cpu()]).encode()).hexdigest()[:16]
+    lib = _cache() / f"nnaug_native_{key}.so"
+    if not lib.is_file():
+        lib.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
+            obj, so = Path(tmp) / "kernel.o", Path(tmp) / "kernel.so"
+            for cmd in ([cxx, *FLAGS, *defines, "-c", str(SOURCE), "-o", str(obj)],
+                        [cxx, "-shared", "-pthread", str(obj), "-o", str(so)]):
+                r = subprocess.run(cmd, capture_output=True, text=True)
+                if r.returncode:
+                    raise RuntimeError(f"{Path(cxx).name} failed: {(r.stderr.strip().splitlines() or [''])[-1]}")
+            os.replace(so, lib)  # whole or not at all, for a concurrent process too
+    return ctypes.CDLL(str(lib))
+
+
+def _segment_type(ct):
+    i64, i32, P = ctypes.c_int64, ctypes.c_int32, ctypes.POINTER(ct)
+    PI = ctypes.POINTER(ctypes.c_int32)
+
+    class Segment(ctypes.Structure):
+        _fields_ = [(n, i64) for n in ("B", "k0", "n", "p0", "push_from", "threads")] + \
+            [(n, i32) for n in ("adaptive", "saturates", "friction", "law", "euler", "spr_order")] + \
+            [("H", P)] + [(n, i64) for n in ("width", "n_e", "n_xv", "out0", "c_yad", "c_ulin", "c_deficit",
+                                             "n_sample")] + \
+            [("M", P), ("b_nu", P), ("b_d", P), ("M_stride", i64), ("b_stride", i64),
+             ("G", P), ("d", i64), ("n_slots", i64), ("n_eta", i64), ("eta_src", PI), ("eta_scale", P),
+             ("Mc", P), ("bc", P), ("A2", P), ("n_c", i64), ("rbf_stride", i64), ("rbf_b_stride", i64),
+             ("a2_rank1", i32),
+             ("W_in", P), ("W_in_stride", i64), ("W_hist", P),
+             ("zf", P), ("spr_a", ct), ("spr_b", ct), ("spr_unit_gain", i32), ("spr_A", P), ("spr_B", P),
+             ("spr_C", P), ("law_a", P), ("law_negc", P), ("law_gdt", P), ("law_sigma", P), ("law_stride", i64),
+             ("w_max", ct), ("epsilon", ct), ("v_c", P), ("v_s", P), ("v_stride", i64), ("limit", ct),
+             ("inv_D_r", ct), ("snaps", P), ("snap_every", i64), ("ext", P), ("ext_sample", i64),
+             ("ext_member", i64), ("record_every", i64), ("bound", ct),
+             ("bad", ctypes.POINTER(i64))]
+    return Segment
+
+
+def _columns(*xs: torch.Tensor, like: torch.Tensor) -> tuple[list[torch.Tensor], int]:
+    """(B or 1, 1) coefficients as contiguous vectors of ``like``'s dtype, all of one length, and their member
+    stride (0: one value for every member)."""
+    vs = [x.reshape(-1).to(like.dtype) for x in xs]
+    n = max(v.numel() for v in vs)
+    return [v.expand(n).contiguous() for v in vs], int(n > 1)
+
+
+class NativeStepper:
+    """The stepper's work on the native kernel, for one run: called as the stepper is
+    (``(k0, n, p0, adaptive, push_from, M, params, zf, b_nu, b_d) -> (params, zf)``).
+
+    The kernel writes the history rows and weights only at the recorded samples and at the end of each call,
+    and finds divergence itself: :meth:`diverged` gives each member's first such sample since the last
+    call of it."""
+
+    def __init__(self, stepper, run):
+        layout = run.sim.layout
+        sizes = (("width", layout.width), ("n_e", layout.n_e), ("n_xv", layout.n_x + 1),
+                 ("n_eta", len(run.sim.entries)), ("n_c", stepper.approximator.n_basis),
+                 ("n_sample", layout.n_features))
+        self.lib = library(sizes)
+        f64 = run.H.dtype == torch.float64
+        self.ct = ctypes.c_double if f64 else ctypes.c_float
+        self.fn = self.lib.nnaug_segment_f64 if f64 else self.lib.nnaug_segment_f32
+        Segment = _segment_type(self.ct)
+        if ctypes.sizeof(Segment) != self.lib.nnaug_segment_size(64 if f64 else 32):
+            raise RuntimeError("the native kernel's Segment does not match its ctypes mirror")
+        self.fn.argtypes = [ctypes.POINTER(Segment)]
+        self.run, self.keep = run, []
+        self.seg = Segment()
+        self._fill(stepper, run)
+
+    def _ptr(self, t: torch.Tensor):
+        self.keep.append(t)
+        return ctypes.cast(t.data_ptr(), ctypes.POINTER(self.ct))
+
+    def _fill(self, stepper, run) -> None:
+        s, B, layout, dtype = self.seg, run.batch, run.sim.layout, run.H.dtype
+        sim, rbf, spr = run.sim, stepper.approximator, stepper.spr
+        s.B, s.threads, s.H = B, torch.get_num_threads(), self._ptr(run.H)
+        s.width, s.n_e, s.n_xv = layout.width, layout.n_e, layout.n_x + 1
+        s.out0, s.n_sample = layout.v + 1, layout.n_features
+        s.c_yad, s.c_ulin, s.c_deficit = (layout.column(n) for n in ("y_ad", "u_lin", "deficit"))
+        s.b_nu, s.b_d = self._ptr(sim.b_nu.contiguous()), self._ptr(sim.b_d.contiguous())
+        s.b_stride = s.n_xv if sim.b_nu.dim() == 2 and sim.b_nu.shape[0] > 1 else 0
+        line = run.line
+        s.G, s.d, s.n_slots, s.n_eta = self._ptr(line.G), line.d, line.n_slots, len(sim.entries)
+        src = torch.stack(line.S).abs().argmax(1).to(torch.int32).contiguous()  # (n_slots, n_eta): each source
+        self.keep.append(src)
+        s.eta_src = ctypes.cast(src.data_ptr(), ctypes.POINTER(ctypes.c_int32))
+        s.eta_scale = self._ptr(torch.tensor([1.0 / sc for _, _, sc in sim.entries], dtype=dtype))
+        s.Mc, s.bc, s.A2 = (self._ptr(getattr(rbf, n).contiguous()) for n in ("M", "b", "A2"))
+        s.n_c = rbf.n_basis
+        s.rbf_stride, s.rbf_b_stride = (rbf.M[0].numel(), rbf.n_basis) if rbf.batched else (0, 0)
+        s.a2_rank1 = int(bool((rbf.A2 == rbf.A2[..., :1, :]).all()))  # one width per member
+        s.W_hist = self._ptr(run.W_hist)
+        self._fill_spr(spr, dtype)
+        self._fill_law(stepper.update_law)
+        friction = stepper.friction
+        s.friction = int(stepper.has_friction)
+        if stepper.has_friction:
+            (v_c, v_s), s.v_stride = _columns(friction.v_c_t, friction.v_s_t, like=run.H)
+            s.v_c, s.v_s = self._ptr(v_c), self._ptr(v_s)
+        s.saturates, s.limit, s.inv_D_r = int(stepper.saturates), stepper.limit, stepper.inv_D_r
+        s.snaps = self._ptr(run.snap_store[0]) if run.weights_every else None
+        s.snap_every, s.record_every, s.bound = run.weights_every, run.record_every, run.bound
+        ext = run.ext.contiguous()
+        s.ext, s.ext_sample, s.ext_member = self._ptr(ext), ext.stride(0), ext.stride(1) if ext.shape[1] > 1 else 0
+        self.bad = torch.empty(B, dtype=torch.int64)
+        s.bad = ctypes.cast(self.bad.data_ptr(), ctypes.POINTER(ctypes.c_int64))
+        self.found: dict[int, int] = {}
+
+    def _fill_spr(self, spr, dtype) -> None:
+        s = self.seg
+        s.spr_order = spr.order
+        if spr.order == 1:
+            s.spr_a, s.spr_b, s.spr_unit_gain = spr.a, spr.b, int(spr.unit_gain)
+        else:
+            s.spr_A, s.spr_B, s.spr_C = (self._ptr(getattr(spr, n).to(dtype).contiguous().reshape(-1)) for n in "ABC")
+
+    def _fill_law(self, law) -> None:
+        """The law's coefficients of W: sigma-mod's sampled a and -c, e-mod's Gamma dt and sigma, projection's
+        Gamma dt and bound."""
+        s, like = self.seg, self.run.H
+        s.law = LAWS[type(law)]
+        if s.law == 0:
+            (a, negc), s.law_stride = _columns(law.a_t[0], law.neg_c_t[0], like=like)
+            s.law_a, s.law_negc = self._ptr(a), self._ptr(negc)
+        elif s.law == 1:
+            (gdt, sigma), s.law_stride = _columns(law.gamma * law.dt, law.sigma, like=like)
+            s.law_gdt, s.law_sigma, s.euler = self._ptr(gdt), self._ptr(sigma), int(law.euler)
+        else:
+            (gdt,), s.law_stride = _columns(law.gamma * law.dt, like=like)
+            s.law_gdt, s.w_max, s.epsilon = self._ptr(gdt), law.bounds[0], law.epsilon
+
+    def __call__(self, k0, n, p0, adaptive, push_from, M, params, zf, b_nu, b_d):
+        s = self.seg
+        s.k0, s.n, s.p0, s.push_from, s.adaptive = k0, n, p0, push_from, int(adaptive)
+        s.M, s.M_stride = ctypes.cast(M.data_ptr(), ctypes.POINTER(self.ct)), (M[0].numel() if M.dim() == 3 else 0)
+        W = params[0]
+        s.W_in, s.W_in_stride = ctypes.cast(W.data_ptr(), ctypes.POINTER(self.ct)), W.stride(0)
+        s.zf = ctypes.cast(zf[0].data_ptr(), ctypes.POINTER(self.ct))
+        if self.fn(ctypes.byref(s)):
+            raise RuntimeError("the native kernel was built for other sizes")
+        for b in (self.bad >= 0).nonzero().flatten().tolist():
+            self.found.setdefault(b, k0 + int(self.bad[b]))
+        if adaptive:
+            params = [self.run.W_hist[p0 + n - 1]]
+        return params, zf
+
+    def diverged(self) -> dict[int, int]:
+        """``{member: first sample}`` of the members whose state, weight norm or outputs went beyond the bound
+        (or non-finite) since the last call."""
+        found, self.found = self.found, {}
+        return found
