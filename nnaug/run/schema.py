@@ -38,6 +38,7 @@ from nnaug.rules import (
     refuse,
     show,
 )
+from nnaug.sim.engines import ENGINES
 
 __all__ = ["Key", "KEYS", "GROUPS", "INJECTED", "MAX_SAMPLES", "check_config", "target_params", "walk_targets",
            "per_member_keys", "table"]
@@ -94,8 +95,8 @@ KEYS: dict[str, Key] = {
     "sim.record_every": Key(integer(1, MAX_SAMPLES), "record every n-th sample (memory of large batches)"),
     "sim.divergence_bound": Key(optional(BOUND), "a member diverges once a state or an adapted parameter "
                                 "exceeds this in magnitude (SI units); null: only NaN/Inf"),
-    "sim.engine": Key(choice("torchscript", "eager"), "how the per-sample work runs: torchscript (compiled where "
-                      "it can be) or eager (plain torch, the reference)"),
+    "sim.engine": Key(choice(*ENGINES), "how the per-sample work runs: native (a C++ kernel for the built-in "
+                      "blocks), torchscript (compiled where it can be) or eager (plain torch, the reference)"),
     "batch.mode": Key(choice("grid", "zip"), "grid: every combination of batch.values; zip: the lists side by side"),
     "batch.values": Key(MAPPING, "per-member values: key: a list, range(a, b[, step]), linspace(a, b, n) or "
                         "logspace(a, b, n) (docs/batches.md)"),

@@ -27,7 +27,7 @@ from nnaug.sim.trajectory import Trajectory, derived_signals
 __all__ = ["Schedule", "Simulator", "stack_friction"]
 
 #: most samples of a chunk, between two rounds of bookkeeping (recording, divergence, progress, stop)
-CHUNK = 1000
+CHUNK = 4096
 #: elements of the weight history of a chunk (~32 MB in float64)
 CHUNK_ELEMENTS = 2**22
 
@@ -69,14 +69,14 @@ class Schedule:
         g = self.V_d_gain.reshape(-1).to(ext)
         return ext.unsqueeze(1) * torch.stack([torch.ones_like(g), g, torch.ones_like(g)], 1)
 
-    def modes(self) -> list[int]:
-        """The schedule mode of each sample, ``2 linear_on + adaptive_on`` (an index of :data:`MODES`)."""
-        return (self.linear_on.long() * 2 + self.adaptive_on.long()).tolist()
+    def modes(self) -> torch.Tensor:
+        """The schedule mode of each sample, ``2 linear_on + adaptive_on`` (an index of :data:`MODES`), (T,)."""
+        return self.linear_on.long().cpu() * 2 + self.adaptive_on.long().cpu()
 
 
-def _changes(mode: list[int]) -> list[int]:
-    """The samples at which the mode changes, 0 first."""
-    return [0, *(k for k in range(1, len(mode)) if mode[k] != mode[k - 1])]
+def _changes(mode: torch.Tensor) -> list[int]:
+    """The samples at which the mode (T,) changes, 0 first."""
+    return [0, *(torch.nonzero(mode[1:] != mode[:-1]).flatten() + 1).tolist()]
 
 
 def _segments(changes: list[int], k0: int, k1: int):
@@ -189,13 +189,13 @@ class Simulator(nn.Module):
         ``progress(k_done, T)`` is called after each chunk.
         """
         check_approximator(self.approximator, len(self.entries), batch, self.b_nu.dtype, self.b_nu.device)
-        run = _Run(self, schedule, batch, record_every, weights_every)
+        run = _Run(self, schedule, batch, record_every, weights_every, divergence_bound)
         T = len(schedule.t)
-        with compiled(self.stepper, run.views(), self.engine) as stepper:
+        with compiled(self.stepper, run, self.engine) as stepper:
             for k0 in range(0, T, run.C):
                 n = min(run.C, T - k0)
                 run.chunk(stepper, k0, n)
-                live = run.check(k0, n, divergence_bound)
+                live = run.check(stepper, k0, n)
                 if progress is not None:
                     progress(k0 + n, T)
                 if not live or (stop is not None and stop()):
@@ -208,26 +208,26 @@ class _Run:
 
     L = 1  # rows carried over between chunks: the row before the chunk's first
 
-    def __init__(self, sim: Simulator, schedule: Schedule, batch: int, record_every: int, weights_every: int):
+    def __init__(self, sim: Simulator, schedule: Schedule, batch: int, record_every: int, weights_every: int,
+                 bound: float):
         dtype, device = sim.b_nu.dtype, sim.b_nu.device
         self.sim, self.schedule, self.batch, self.record_every = sim, schedule, batch, record_every
-        self.weights_every, self.T = weights_every, len(schedule.t)
+        self.weights_every, self.T, self.bound = weights_every, len(schedule.t), bound
         approximator, layout = sim.approximator, sim.layout
         n_w = approximator.n_basis
         self.C = max(1, min(CHUNK, CHUNK_ELEMENTS // (batch * n_w)) // record_every) * record_every
         self.ext = schedule.exogenous(dtype, device)
-        self.mode = schedule.modes()
-        self.changes = _changes(self.mode)
-        self.switch_ons = [k for k in self.changes if self.mode[k] & 1]
+        modes = schedule.modes()
+        self.changes = _changes(modes)
+        self.run_modes = [int(modes[k]) for k in self.changes]  # the mode of each run of samples
+        self.switch_ons = [k for k, m in zip(self.changes, self.run_modes) if m & 1]
         self.M = sim.matrices()
         self.H = torch.zeros(self.L + self.C, batch, layout.width, dtype=dtype, device=device)
-        self.rows = {name: list(self.H[:, :, span].unbind(0)) for name, span in layout.spans().items()}
         self.line = DelayLine(sim.entries, sim.signals, batch, dtype, device)
         # the weights after the sample in history row p are W_hist[p]; row 0 carries them between chunks
         self.W_hist = torch.zeros(self.L + self.C, batch, n_w, dtype=dtype, device=device)
-        self.W_rows = self.W_hist.unbind(0)
         self.params = approximator.init_params(batch, dtype, device)
-        self.params[0] = self.W_rows[0].copy_(self.params[0])
+        self.params[0] = self.W_hist[0].copy_(self.params[0])
         n_snap = -(-self.T // weights_every) if weights_every else 0
         self.snap_store = [torch.zeros(n_snap, *p.shape, dtype=dtype, device=device) for p in self.params]
         self.zf = [sim.stepper.spr.initial(p) for p in self.params]
@@ -239,63 +239,84 @@ class _Run:
         self.live = torch.ones(batch, dtype=torch.bool, device=device)
         self.k_div: dict[int, int] = {}
         self.done = 0
+        self.adaptive_rows: list[slice] = []  # the rows of the last chunk that the update law wrote
 
     def views(self):
-        """What the stepper binds (:meth:`nnaug.sim.stepper.Stepper.bind`)."""
-        return self.rows, self.line, self.W_rows, [list(s.unbind(0)) for s in self.snap_store], self.weights_every
+        """What the torch stepper binds (:meth:`nnaug.sim.stepper.Stepper.bind`): a view of each part of each
+        history row, by the part's name, the delay line, the weight rows and the snapshot slots."""
+        rows = {name: list(self.H[:, :, span].unbind(0)) for name, span in self.sim.layout.spans().items()}
+        return rows, self.line, self.W_hist.unbind(0), [list(s.unbind(0)) for s in self.snap_store], \
+            self.weights_every
 
     def realign(self, row: int) -> None:
         """Realign the model and compensator states of history row ``row`` (switch-on of the element)."""
-        Xv, R = self.rows["Xv"][row], self.sim.R
+        Xv, R = self.H[row, :, self.sim.layout.spans()["Xv"]], self.sim.R
         Xv.copy_(Xv @ R if R.dim() == 2 else torch.bmm(Xv.unsqueeze(1), R).squeeze(1))
         for z in self.zf:
             z.zero_()
 
+    def mode(self, k: int) -> int:
+        """The schedule mode of sample ``k``."""
+        return self.run_modes[bisect.bisect_right(self.changes, k) - 1]
+
     def chunk(self, stepper, k0: int, n: int) -> None:
         """Samples ``k0 .. k0 + n - 1``, recorded."""
-        L, mode, every = self.L, self.mode, self.record_every
+        L, every = self.L, self.record_every
         self.H[L - 1:L - 1 + n, :, :self.sim.layout.n_e] = self.ext[k0:k0 + n]
+        self.adaptive_rows = []
         for s0, s1 in _segments(self.changes, k0, k0 + n):
-            on = bool(mode[s0] & 1)
-            if on and self.sim.realign and s0 > 0 and not mode[s0 - 1] & 1:
+            on = bool(self.mode(s0) & 1)
+            if on:
+                self.adaptive_rows.append(slice(L + s0 - k0, L + s1 - k0))
+            if on and self.sim.realign and s0 > 0 and not self.mode(s0 - 1) & 1:
                 self.realign(L - 1 + s0 - k0)
             push_from = s0 if on else _push_from(self.switch_ons, s0, self.line.reach, self.T)
-            self.params, self.zf = stepper(s0, s1 - s0, L + s0 - k0, on, push_from, self.M[mode[s0]], self.params,
+            self.params, self.zf = stepper(s0, s1 - s0, L + s0 - k0, on, push_from, self.M[self.mode(s0)], self.params,
                                            self.zf, self.sim.b_nu, self.sim.b_d)
             if not on:  # frozen weights, not written by the stepper: into the rows recorded
                 self.W_hist[L + s0 - k0 + -s0 % every:L + s1 - k0:every] = self.params[0]
         r0, r1 = k0 // every, (k0 + n - 1) // every + 1
         self.rec[r0:r1] = self.H[L:L + n:every].index_select(2, self.cols)
         self.w_norm[r0:r1] = torch.linalg.vector_norm(self.W_hist[L:L + n:every], dim=2)
-        self.params[0] = self.W_rows[0].copy_(self.params[0])
+        self.params[0] = self.W_hist[0].copy_(self.params[0])
         self.H[:L] = self.H[n:L + n].clone()
         self.done = k0 + n
 
-    def check(self, k0: int, n: int, bound: float) -> bool:
-        """Mark the members that diverged in the chunk (a state, the weight norm or another adapted parameter
-        beyond ``bound`` or not finite, or a recorded signal not finite); whether any member is still live."""
-        L, x, every = self.L, self.sim.layout.x, self.record_every
-        bad = _first_bad(self.H[L:L + n, :, x], self.live, bound)
-        norm = torch.linalg.vector_norm(self.W_hist[L:L + n], dim=2, keepdim=True)  # beyond bound if any weight is
+    def scan(self, k0: int, n: int) -> dict[int, int]:
+        """``{member: first sample}`` of the live members whose state, weight norm or other adapted parameter
+        went beyond the bound (or non-finite), or whose recorded signals turned non-finite, in the chunk from
+        ``k0`` of ``n`` samples (what the native kernel finds itself)."""
+        L, every, bound = self.L, self.record_every, self.bound
+        bad = {b: k0 + i for b, i in _first_bad(self.H[L:L + n, :, self.sim.layout.x], self.live, bound).items()}
         r0, r1 = k0 // every, (k0 + n - 1) // every + 1
-        recorded = {b: r0 * every + r * every - k0 for b, r in
-                    _first_bad(self.rec[r0:r1], self.live, math.inf).items()}
-        for found in (_first_bad(norm, self.live, bound), recorded):
-            for b, i in found.items():
-                bad[b] = min(i, bad.get(b, i))
+        found = [{b: (r0 + r) * every for b, r in _first_bad(self.rec[r0:r1], self.live, math.inf).items()},
+                 {b: k0 for b in _first_bad(torch.linalg.vector_norm(self.params[0], dim=1, keepdim=True)[None],
+                                            self.live, bound)} if not self.adaptive_rows else {}]
+        for rows in self.adaptive_rows:  # the weight norm, beyond the bound if any weight is
+            norm = torch.linalg.vector_norm(self.W_hist[rows], dim=2, keepdim=True)
+            found.append({b: k0 + rows.start - L + i for b, i in _first_bad(norm, self.live, bound).items()})
+        for more in found:
+            for b, k in more.items():
+                bad[b] = min(k, bad.get(b, k))
         for p in self.params[1:]:  # the other parameters, at the end of the chunk
             for b in _first_bad(p.unsqueeze(0), self.live, bound):
-                bad.setdefault(b, n - 1)
+                bad.setdefault(b, k0 + n - 1)
+        return bad
+
+    def check(self, stepper, k0: int, n: int) -> bool:
+        """Mark the members that diverged in the chunk (:meth:`scan`, or the native kernel's own finding);
+        whether any member is still live."""
+        found = stepper.diverged() if hasattr(stepper, "diverged") else self.scan(k0, n)
+        bad = {b: k for b, k in found.items() if self.live[b]}
         if not bad:
             return True
-        for b, i in bad.items():
-            self.k_div[b] = k0 + i
+        self.k_div.update(bad)
         dead = torch.zeros_like(self.live)
         dead[list(bad)] = True
         self.live &= ~dead
         # restart the diverged from rest: their samples from the divergence on are masked, and non-finite
         # members would keep the next chunks off the fast check
-        self.H[:L, dead] = 0.0
+        self.H[:self.L, dead] = 0.0
         for state in (*self.params, *self.zf, self.line.G):
             state[dead] = 0.0
         return bool(self.live.any())

@@ -1,4 +1,4 @@
-"""How the stepper (:class:`nnaug.sim.stepper.Stepper`) runs: compiled by TorchScript, or as plain Python."""
+"""How the per-sample work runs: the native kernel (:mod:`nnaug.sim.native`), TorchScript, or plain torch."""
 
 from __future__ import annotations
 
@@ -12,9 +12,10 @@ __all__ = ["ENGINES", "compiled"]
 
 log = logging.getLogger(__name__)
 
-#: ``torchscript``: compiled by TorchScript where it can be, else plain Python with a warning; ``eager``:
-#: plain Python, the reference
-ENGINES = ("torchscript", "eager")
+#: ``native``: the C++ kernel for the built-in blocks (a loop it cannot run goes to ``torchscript``, with a
+#: one-line warning); ``torchscript``: compiled by TorchScript where it can be, else plain Python with a
+#: warning; ``eager``: plain Python, the reference
+ENGINES = ("native", "torchscript", "eager")
 
 
 def _set_fusion_strategy(strategy: list[tuple[str, int]]) -> list[tuple[str, int]]:
@@ -36,17 +37,35 @@ def _script(stepper):
         return stepper
 
 
-@contextlib.contextmanager
-def compiled(stepper, views, engine: str):
-    """The stepper with a run's ``views`` bound (:meth:`~nnaug.sim.stepper.Stepper.bind`), ready to call
-    as ``engine`` says; the views are released after.
+def _native(stepper, run):
+    """The native stepper for the run, or None (with a one-line warning saying why) when it cannot run it."""
+    from nnaug.sim import native
 
-    TorchScript's fuser is off meanwhile: it finds nothing to fuse here, and trying cost ~0.1 s on the
-    first run of a process."""
-    stepper.bind(*views)
+    reason = native.unsupported(stepper, run.H.device)
+    if reason is None:
+        try:
+            return native.NativeStepper(stepper, run)
+        except RuntimeError as err:
+            reason = str(err)
+    log.warning("sim.engine=native: running on torch instead: the native kernel cannot run this loop (%s)", reason)
+    return None
+
+
+@contextlib.contextmanager
+def compiled(stepper, run, engine: str):
+    """The stepper ready to run the buffers of ``run`` (a :class:`nnaug.sim.driver._Run`) as ``engine`` says.
+
+    The torch stepper has the run's views bound (:meth:`~nnaug.sim.stepper.Stepper.bind`) meanwhile, and
+    TorchScript's fuser is off: it finds nothing to fuse here, and trying cost ~0.1 s on the first run of a
+    process."""
+    fast = _native(stepper, run) if engine == "native" else None
+    if fast is not None:
+        yield fast
+        return
+    stepper.bind(*run.views())
     strategy = _set_fusion_strategy([("STATIC", 0), ("DYNAMIC", 0)])
     try:
-        yield _script(stepper) if engine == "torchscript" else stepper
+        yield _script(stepper) if engine in ("torchscript", "native") else stepper
     finally:
         _set_fusion_strategy(strategy)
         stepper.release()

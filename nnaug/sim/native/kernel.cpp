@@ -399,10 +399,10 @@ template <typename T> struct BlockScratch {
             in[(s.n_e + q) * NB + m] = s.H[(s.p0 - 1) * s.B * s.width + bm * s.width + s.n_e + q];
         }
         const T *Mc_m = s.Mc + bm * s.rbf_stride, *A2_m = s.A2 + bm * s.rbf_stride, *bc_m = s.bc + bm * s.rbf_b_stride;
-        for (int64_t c = 0; c < nc; ++c) {
+        for (int64_t c = 0; c < nc && s.rbf_stride; ++c) {  // the block's own centres (shared: read in place)
             bc[c * NB + m] = bc_m[c], a2[c * NB + m] = A2_m[c];
             for (int64_t e = 0; e < n_eta; ++e)
-                Mc[(e * nc + c) * NB + m] = Mc_m[e * nc + c], A2[(e * nc + c) * NB + m] = A2_m[e * nc + c];
+                Mc[(c * n_eta + e) * NB + m] = Mc_m[e * nc + c], A2[(c * n_eta + e) * NB + m] = A2_m[e * nc + c];
         }
         const T *W_m = s.W_in + bm * s.W_in_stride, *zf_m = s.zf + bm * nc * m_spr;
         for (int64_t c = 0; c < nc; ++c) W[c * NB + m] = W_m[c];
@@ -423,6 +423,53 @@ template <typename T> struct BlockScratch {
         nz_v.assign(nz_r.size() * NB, T(0));
     }
 };
+
+// The RBF exponents of centres c .. c+K across the block, clamped: bc + |eta|^2 a2 (or eta^2 A2) + eta Mc, with
+// the centres shared by the block (one scalar each) or the block's own ([c][e][member]).
+template <typename T, int K> static inline void exponents(const Segment<T> &s, BlockScratch<T> &w, int64_t c) {
+    const int64_t n_eta = w.n_eta, nc = w.nc;
+    const T *eta = w.eta.data(), *eta2 = w.eta2.data(), *q2 = w.q2.data();
+    T acc[K][NB];
+    const bool shared = s.rbf_stride == 0;
+    for (int q = 0; q < K; ++q) {
+        if (shared) {
+            const T bc = s.bc[c + q], a2 = s.a2_rank1 ? s.A2[c + q] : T(0);
+#pragma omp simd
+            for (int m = 0; m < NB; ++m) acc[q][m] = bc + q2[m] * a2;
+        } else {
+            const T *bc = w.bc.data() + (c + q) * NB, *a2 = w.a2.data() + (c + q) * NB;
+#pragma omp simd
+            for (int m = 0; m < NB; ++m) acc[q][m] = bc[m] + (s.a2_rank1 ? q2[m] * a2[m] : T(0));
+        }
+    }
+    for (int64_t e = 0; e < n_eta; ++e) {
+        const T *x = eta + e * NB, *x2 = eta2 + e * NB;
+        for (int q = 0; q < K; ++q) {
+            if (shared) {
+                const T mc = s.Mc[e * nc + c + q];
+#pragma omp simd
+                for (int m = 0; m < NB; ++m) acc[q][m] += x[m] * mc;
+            } else {
+                const T *mc = w.Mc.data() + ((c + q) * n_eta + e) * NB;
+#pragma omp simd
+                for (int m = 0; m < NB; ++m) acc[q][m] += x[m] * mc[m];
+            }
+            if (!s.a2_rank1 && shared) {
+                const T a2 = s.A2[e * nc + c + q];
+#pragma omp simd
+                for (int m = 0; m < NB; ++m) acc[q][m] += x2[m] * a2;
+            } else if (!s.a2_rank1) {
+                const T *a2 = w.A2.data() + ((c + q) * n_eta + e) * NB;
+#pragma omp simd
+                for (int m = 0; m < NB; ++m) acc[q][m] += x2[m] * a2[m];
+            }
+        }
+    }
+    T *phi = w.phi.data();
+    for (int q = 0; q < K; ++q)
+#pragma omp simd
+        for (int m = 0; m < NB; ++m) phi[(c + q) * NB + m] = acc[q][m] < Lim<T>::LO ? Lim<T>::LO : acc[q][m];
+}
 
 // W_new = law(W, y_ad, rho_f) of a block, each lane its member's: into W_next
 template <typename T> static void update_block(const Segment<T> &s, BlockScratch<T> &w, const T *rho_f) {
@@ -543,30 +590,9 @@ template <typename T> static void block(const Segment<T> &s, int64_t b0, BlockSc
                     eta[e * NB + m] = x, eta2[e * NB + m] = x * x, q2[m] += x * x;
                 }
             }
-            for (int64_t c = 0; c < nc; ++c) {  // the exponent, a centre at a time across the block
-                T acc[NB];
-                const T *bc = w.bc.data() + c * NB;
-                if (s.a2_rank1) {
-                    const T *a2 = w.a2.data() + c * NB;
-#pragma omp simd
-                    for (int m = 0; m < NB; ++m) acc[m] = bc[m] + q2[m] * a2[m];
-                } else {
-#pragma omp simd
-                    for (int m = 0; m < NB; ++m) acc[m] = bc[m];
-                    for (int64_t e = 0; e < n_eta; ++e) {
-                        const T *a2 = w.A2.data() + (e * nc + c) * NB;
-#pragma omp simd
-                        for (int m = 0; m < NB; ++m) acc[m] += eta2[e * NB + m] * a2[m];
-                    }
-                }
-                for (int64_t e = 0; e < n_eta; ++e) {
-                    const T *mc = w.Mc.data() + (e * nc + c) * NB;
-#pragma omp simd
-                    for (int m = 0; m < NB; ++m) acc[m] += eta[e * NB + m] * mc[m];
-                }
-#pragma omp simd
-                for (int m = 0; m < NB; ++m) phi[c * NB + m] = acc[m] < Lim<T>::LO ? Lim<T>::LO : acc[m];
-            }
+            int64_t c = 0;  // the exponent, four centres at a time (four independent chains) across the block
+            for (; c + 4 <= nc; c += 4) exponents<T, 4>(s, w, c);
+            for (; c < nc; ++c) exponents<T, 1>(s, w, c);
 #pragma omp simd
             for (int64_t j = 0; j < nc * NB; ++j) phi[j] = vexp(phi[j]);
 #pragma omp simd
