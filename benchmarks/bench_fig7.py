@@ -13,9 +13,9 @@ import sys
 import tempfile
 import time
 
-from common import build, window
-
 from nnaug.run.pipeline import torch_threads
+
+from common import build, window
 
 
 def main() -> None:

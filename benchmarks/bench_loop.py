@@ -26,9 +26,10 @@ import sys
 import time
 
 import torch
-from common import build, window
 
 from nnaug.run.pipeline import DTYPES, torch_threads
+
+from common import build, window
 
 MATMULS = ("aten::mm", "aten::addmm", "aten::addmm_", "aten::bmm", "aten::baddbmm", "aten::baddbmm_")
 

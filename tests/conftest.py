@@ -1,6 +1,7 @@
 """Fixtures shared by the test modules; the helpers themselves are in helpers.py."""
 
 import pytest
+
 from helpers import hydra_compose
 
 

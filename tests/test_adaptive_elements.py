@@ -8,6 +8,12 @@ import math
 import numpy as np
 import pytest
 import torch
+
+from nnaug.approximators import GaussianRBF, SingleHiddenLayer
+from nnaug.features import DelayedIO
+from nnaug.linear import lead_controller
+from nnaug.update_laws import EModification, Projection, SigmaModification
+
 from helpers import (
     DT,
     LEAD_FIG7,
@@ -23,11 +29,6 @@ from helpers import (
     run,
     square_wave,
 )
-
-from nnaug.approximators import GaussianRBF, SingleHiddenLayer
-from nnaug.features import DelayedIO
-from nnaug.linear import lead_controller
-from nnaug.update_laws import EModification, Projection, SigmaModification
 
 T_FINAL, T_ON = 2.5, 0.3
 SNAPSHOT_EVERY = 70  # samples; not a divisor of the loop's chunks

@@ -6,12 +6,13 @@ import os
 import numpy as np
 import pytest
 import torch
-from helpers import hydra_compose
 
 from nnaug.run import batch, pipeline
 from nnaug.run.config import resolve
 from nnaug.run.pipeline import ALL_CORES_FROM, prepare, simulate, simulator, torch_threads
 from nnaug.run.status import RunRecord
+
+from helpers import hydra_compose
 
 
 def _cfg(*overrides):

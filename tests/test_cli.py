@@ -7,9 +7,10 @@ import subprocess
 
 import numpy as np
 import pytest
-from helpers import console_script, finish
 
 from nnaug import metrics as M
+
+from helpers import console_script, finish
 
 T_FINAL, DT = 2.0, 1e-3
 N = round(T_FINAL / DT)

@@ -13,7 +13,6 @@ import control as ct
 import numpy as np
 import pytest
 import torch
-from helpers import console_script
 from my_plant import Coulomb, TwoMassSpring
 from my_update_law import DeadZone
 
@@ -31,6 +30,8 @@ from nnaug.linear import plant_model
 from nnaug.plant import TorsionalPendulum
 from nnaug.sim.fuse import OUTPUTS
 from nnaug.update_laws import SigmaModification
+
+from helpers import console_script
 
 TESTS = Path(__file__).parent
 

@@ -13,7 +13,6 @@ import control as ct
 import numpy as np
 import pytest
 import torch
-from helpers import console_script, finish, grid, make_loop, run, square_wave
 
 import nnaug.atomic
 from nnaug.atomic import save_json, save_npz
@@ -22,6 +21,8 @@ from nnaug.run import pipeline
 from nnaug.run.status import RunRecord
 from nnaug.sim.driver import Schedule
 from nnaug.update_laws import SigmaModification
+
+from helpers import console_script, finish, grid, make_loop, run, square_wave
 
 #: the absurd gain of the issue, sampled as a real-time (forward Euler) implementation does
 ABSURD = ["update_law.gamma=1e12", "update_law.integrator=euler"]

@@ -7,11 +7,12 @@ import math
 import control as ct
 import numpy as np
 import pytest
-from helpers import C_MODEL, K_N
 from hydra.utils import instantiate
 
 from nnaug.linear import integral_controller, plant_model
 from nnaug.run.pipeline import prepare, simulate, simulator
+
+from helpers import C_MODEL, K_N
 
 S = 1j * np.array([0.01, 0.5, 2.5, 10.0, 100.0])
 

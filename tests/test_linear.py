@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 import torch
-from helpers import C_MODEL, DT, K_N, K_SHAFT, K_VT, LEAD_FIG6, LEAD_FIG7, J
 
 from nnaug.linear import (
     ColumnFilter,
@@ -21,6 +20,8 @@ from nnaug.linear import (
     spr_filter,
 )
 from nnaug.plant import TorsionalPendulum
+
+from helpers import C_MODEL, DT, K_N, K_SHAFT, K_VT, LEAD_FIG6, LEAD_FIG7, J
 
 W = np.array([0.03, 0.3, 1.0, 2.9, 10.0, 16.0, 41.0, 300.0])  # rad/s
 S = 1j * W

@@ -13,6 +13,14 @@ import control as ct
 import numpy as np
 import pytest
 import torch
+
+from nnaug.approximators import GaussianRBF
+from nnaug.features import DelayedIO
+from nnaug.linear import error_compensator, lead_controller, nominal_loop, plant_model, spr_filter
+from nnaug.plant import TorsionalPendulum
+from nnaug.sim.driver import Schedule
+from nnaug.update_laws import SigmaModification
+
 from helpers import (
     DT,
     LEAD_FIG6,
@@ -26,13 +34,6 @@ from helpers import (
     square_wave,
     zoh_response,
 )
-
-from nnaug.approximators import GaussianRBF
-from nnaug.features import DelayedIO
-from nnaug.linear import error_compensator, lead_controller, nominal_loop, plant_model, spr_filter
-from nnaug.plant import TorsionalPendulum
-from nnaug.sim.driver import Schedule
-from nnaug.update_laws import SigmaModification
 
 LEADS = {"fig6": LEAD_FIG6, "fig7": LEAD_FIG7}
 

@@ -7,13 +7,14 @@ import math
 import control as ct
 import numpy as np
 import pytest
-from helpers import B_DAMP, C_MODEL, K_N, K_SHAFT, K_VT, J
 from hydra.utils import instantiate
 
 from nnaug import metrics as M
 from nnaug.linear import lqg_controller, middle_disk_model, nominal_loop, plant_model, relative_degree
 from nnaug.plant import TorsionalPendulum
 from nnaug.run.pipeline import prepare, simulate, simulator
+
+from helpers import B_DAMP, C_MODEL, K_N, K_SHAFT, K_VT, J
 
 S = 1j * np.array([0.01, 0.3, 1.0, 5.0, 16.0, 19.6, 27.7, 100.0])
 WEIGHTS = {"q_y": 30.0, "q_dy": 30.0, "rho": 1.0, "w": 1.0, "v": 1.0}

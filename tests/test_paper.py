@@ -14,10 +14,11 @@ The thresholds below are the paper's qualitative claims, set well under those fi
 
 import numpy as np
 import pytest
-from helpers import hydra_compose
 
 from nnaug.metrics import amplitude_at, phase_mask, rms
 from nnaug.run import pipeline
+
+from helpers import hydra_compose
 
 pytestmark = pytest.mark.slow
 

@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 import torch
-from helpers import DT, K_VT, LEAD_FIG6, LEAD_FIG7, J, grid, make_loop, run
 
 from nnaug.linear import lead_controller
 from nnaug.plant import TorsionalPendulum, residual_velocity
+
+from helpers import DT, K_VT, LEAD_FIG6, LEAD_FIG7, J, grid, make_loop, run
 
 # ----------------------------------------------------------------------------------------------
 # continuous model

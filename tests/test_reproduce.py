@@ -15,13 +15,14 @@ from pathlib import Path
 import matplotlib.image
 import numpy as np
 import pytest
-from helpers import console_script
 
 from nnaug import claims as C
 from nnaug import metrics as M
 from nnaug import reproduce
 from nnaug.claims import CLAIMS, EXPERIMENTS, Claim, Experiment
 from nnaug.run.results import summary_line, summary_pairs
+
+from helpers import console_script
 
 PNG = b"\x89PNG\r\n\x1a\n"
 #: size a committed figure should stay under

@@ -11,7 +11,6 @@ import time
 import numpy as np
 import pytest
 import torch
-from helpers import grid, hydra_compose, make_loop, square_wave
 from omegaconf import OmegaConf
 from tensorboard.backend.event_processing.event_accumulator import STORE_EVERYTHING_SIZE_GUIDANCE, EventAccumulator
 from tensorboard.backend.event_processing.event_multiplexer import EventMultiplexer
@@ -26,6 +25,8 @@ from nnaug.run.status import RunRecord
 from nnaug.sim.driver import Schedule
 from nnaug.sinks import tensorboard as tblog
 from nnaug.sinks.tensorboard import SCALARS, WEIGHTS
+
+from helpers import grid, hydra_compose, make_loop, square_wave
 
 W_TAG = WEIGHTS.format("W")
 

@@ -16,9 +16,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import console_script
 
 from nnaug.run import status
+
+from helpers import console_script
 
 #: a run that provably cannot finish before it is signalled: the most samples a run may have, thinly recorded
 ENDLESS = ["sim.t_final=10000", "sim.record_every=1000", "baseline=false", "sinks.tensorboard.weights_every=0"]

@@ -14,11 +14,12 @@ import math
 import numpy as np
 import pytest
 import torch
-from helpers import naive_projection_step
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from nnaug.update_laws import EModification, Projection, SigmaModification
+
+from helpers import naive_projection_step
 
 DT = 1e-3
 

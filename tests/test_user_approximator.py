@@ -12,6 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from my_approximator import CosineFeatures, QuadraticFeatures
+
+from nnaug.features import DelayedIO
+from nnaug.interfaces import check_approximator
+from nnaug.run.pipeline import prepare, simulate, simulator
+
 from helpers import (
     DT,
     console_script,
@@ -24,11 +30,6 @@ from helpers import (
     rebuild_adaptive_path,
     run,
 )
-from my_approximator import CosineFeatures, QuadraticFeatures
-
-from nnaug.features import DelayedIO
-from nnaug.interfaces import check_approximator
-from nnaug.run.pipeline import prepare, simulate, simulator
 
 TESTS = Path(__file__).resolve().parent
 T_FINAL = 2.0

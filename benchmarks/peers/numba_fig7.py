@@ -31,7 +31,7 @@ TILE = 64  # most members per tile: a tile's rings and network rows (~0.5 MB in 
 
 
 @njit(cache=False)
-def _tile(p, a, c, y_c, V_d, linear_on, adaptive_on, switch_on, every, out):
+def _tile(p, a, c, y_c, V_d, linear_on, adaptive_on, switch_on, every, out):  # noqa: C901 (one loop, as Numba needs it)
     """Run the members of one tile (σ-modification coefficients ``a``, ``c``) from rest over every
     sample; record every ``every``-th sample into ``out`` (signal, record, member)."""
     m, n, dtype = a.shape[0], y_c.shape[0], y_c.dtype
