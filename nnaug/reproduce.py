@@ -110,6 +110,7 @@ def reproduce(out: Path, runs: Path, overrides=(), experiments=EXPERIMENTS, clai
     the report is written for those run.
     """
     start = time.perf_counter()
+    register_resolvers()
     out.mkdir(parents=True, exist_ok=True)
     todo = [e for e in experiments if available(e)]
     report = _Report(skipped={e.name: f"Not run: `configs/experiment/{e.config}.yaml` does not exist yet"
@@ -225,6 +226,7 @@ def check(experiments, overrides) -> int:
     """Validate each experiment's configuration with ``overrides`` (:func:`nnaug.run.pipeline.prepare`), one
     line each; the exit status, 2 when one is refused."""
     code = 0
+    register_resolvers()
     with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
         for exp in experiments:
             try:

@@ -215,7 +215,8 @@ def test_run_directories_are_fresh_each_time(tmp_path):
     for _ in range(2):
         reproduce.reproduce(tmp_path, tmp_path / "runs", ["sim.t_final=0.3"], experiments=experiments, claims=[])
         events.append(sorted(p.name for p in tb.iterdir()))
-    assert len(events[0]) == len(events[1]) and events[0] != events[1]
+        (tb / "from_the_earlier_run").write_text("")
+    assert len(events[0]) == len(events[1]) and "from_the_earlier_run" not in events[1]
 
 
 # ---------------------------------------------------------------- the paper, in full

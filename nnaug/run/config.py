@@ -39,9 +39,12 @@ def _run_id() -> str:
 
 def register_resolvers() -> None:
     """``${deg:20}`` (degrees to radians) and ``${run_id:}`` (six random hex digits, the same for the
-    whole process, which makes default run directories exclusive)."""
-    OmegaConf.register_new_resolver("deg", math.radians, replace=True)
-    OmegaConf.register_new_resolver("run_id", _run_id, use_cache=True, replace=True)
+    whole process, which makes default run directories exclusive); once a process, so that every entry point
+    can call it."""
+    if not OmegaConf.has_resolver("deg"):
+        OmegaConf.register_new_resolver("deg", math.radians)
+    if not OmegaConf.has_resolver("run_id"):
+        OmegaConf.register_new_resolver("run_id", _run_id, use_cache=True)
 
 
 def resolve(cfg: DictConfig) -> dict:
