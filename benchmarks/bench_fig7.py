@@ -22,7 +22,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--no-command", action="store_true", help="skip timing the whole nnaug command")
-    parser.add_argument("--engine", default="torchscript", help="sim.engine of the loop")
+    parser.add_argument("--engine", default="native", help="sim.engine of the loop")
     args = parser.parse_args()
 
     p, sim = build([f"sim.engine={args.engine}"])

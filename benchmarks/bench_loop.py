@@ -5,7 +5,8 @@
 
     python benchmarks/bench_loop.py --batch 1024 --steps 2000 --t0 14 --profile 12   # where the time goes
 
-Each measurement prints one JSON line: batch, steps, dtype, device, wall_s, config_steps_per_s
+Each measurement prints one JSON line: batch, steps, dtype, device, wall_s (the median of ``--repeat``
+runs; ``wall_s_first`` the first, which builds or loads the native kernel), config_steps_per_s
 (members x samples per second of loop time) and peak_rss_mb. ``--table`` runs every point in a
 fresh process so that peak memory is that point's own. Members differ in their adaptation gain
 (``--vary gamma``), their RBF centres (``--vary seed``), or not at all.
@@ -21,6 +22,7 @@ import itertools
 import json
 import math
 import resource
+import statistics
 import subprocess
 import sys
 import time
@@ -35,7 +37,7 @@ MATMULS = ("aten::mm", "aten::addmm", "aten::addmm_", "aten::bmm", "aten::baddbm
 
 
 def measure(batch: int, steps: int, dtype: str, device: str, vary: str, record_every: int, engine: str,
-            t0: float = 0.0, profile: int = 0, threads: int = 0, weights_every: int = 0) -> list[dict]:
+            t0: float = 0.0, profile: int = 0, threads: int = 0, weights_every: int = 0, repeat: int = 1) -> list[dict]:
     overrides = [f"sim.dtype={dtype}", f"sim.device={device}", f"sim.engine={engine}",
                  f"sim.threads={threads or 'null'}", f"sim.record_every={record_every}",
                  f"sim.t_final={t0 + steps * 1e-3:.6g}"]
@@ -52,10 +54,12 @@ def measure(batch: int, steps: int, dtype: str, device: str, vary: str, record_e
         return traj, time.perf_counter() - start
 
     with torch_threads(p.c, batch):
-        traj, wall = run()
+        runs = [run() for _ in range(repeat)]
+        traj, wall = runs[0][0], statistics.median(w for _, w in runs)
         out = {"bench": "loop", "batch": batch, "steps": len(schedule.t), "dtype": dtype, "device": device,
                "vary": vary, "record_every": record_every, "weights_every": weights_every, "engine": engine, "t0": t0,
-               "wall_s": round(wall, 4), "config_steps_per_s": round(batch * len(schedule.t) / wall),
+               "wall_s": round(wall, 4), "wall_s_first": round(runs[0][1], 4),
+               "config_steps_per_s": round(batch * len(schedule.t) / wall),
                "us_per_step": round(1e6 * wall / len(schedule.t), 2),
                "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
                "status_ok": traj.status.count("ok"), "threads": torch.get_num_threads()}
@@ -102,17 +106,18 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--vary", choices=["gamma", "seed", "none"], default="gamma")
     parser.add_argument("--record-every", type=int, default=10)
-    parser.add_argument("--engine", default="torchscript", help="sim.engine of the loop")
+    parser.add_argument("--engine", default="native", help="sim.engine of the loop")
     parser.add_argument("--t0", type=float, default=0.0, help="start at this time of fig7 (14: adaptive on)")
     parser.add_argument("--table", action="store_true", help="the README's scaling table, one process a point")
     parser.add_argument("--batches", default="1,16,256,1024,4096")
     parser.add_argument("--profile", type=int, default=0, metavar="N", help="profile: print the N costliest ops")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: as a run of this batch has them)")
     parser.add_argument("--weights-every", type=int, default=0, help="snapshot the adapted parameters every N samples")
+    parser.add_argument("--repeat", type=int, default=1, help="runs of the window; wall_s is their median")
     args = parser.parse_args()
     if not args.table:
         for line in measure(args.batch, args.steps, args.dtype, args.device, args.vary, args.record_every,
-                            args.engine, args.t0, args.profile, args.threads, args.weights_every):
+                            args.engine, args.t0, args.profile, args.threads, args.weights_every, args.repeat):
             print(json.dumps(line), flush=True)
         return
     for dtype in ("float32", "float64"):

@@ -24,7 +24,7 @@ sim:
   record_every: 1    # record every n-th sample (memory of large batches)
   threads: null      # torch intra-op threads; null: 1 below 512 members, every core from there; 0: torch's default
   divergence_bound: 1.0e+6  # a member diverges once a state or adapted parameter exceeds this (SI units); null: NaN/Inf only
-  engine: torchscript  # torchscript (compiled where it can be) | eager (plain torch, the reference)
+  engine: native       # native (C++ kernel of the built-in blocks) | torchscript (compiled where it can be) | eager (plain torch, the reference)
 
 batch:               # per-member values in one process, e.g. '+batch.values={update_law.gamma: [50, 100]}'
   mode: grid         # grid: every combination | zip: the lists side by side

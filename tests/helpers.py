@@ -34,7 +34,7 @@ LEAD_FIG7 = dict(K1=1.853, a1=8.0, b1=0.1786)  # omega_n = 5 on the model
 
 def make_loop(plant=None, controller=None, model=None, compensator=None, spr=None, features=None,
               approximator=None, update_law=None, dt=DT, realign=True, seed=0, limit=None, hedge=False,
-              engine="torchscript") -> Simulator:
+              engine="native") -> Simulator:
     """A :class:`Simulator` of the paper's collocated design, any block replaceable; ``plant`` one plant or a
     list of one per member."""
     features = features or DelayedIO()

@@ -19,10 +19,10 @@ from nnaug.atomic import save_json, save_npz
 from nnaug.plant import TorsionalPendulum
 from nnaug.run import pipeline
 from nnaug.run.status import RunRecord
-from nnaug.sim.driver import Schedule
+from nnaug.sim.driver import CHUNK, Schedule
 from nnaug.update_laws import SigmaModification
 
-from helpers import console_script, finish, grid, make_loop, run, square_wave
+from helpers import DT, console_script, finish, grid, make_loop, run, square_wave
 
 #: the absurd gain of the issue, sampled as a real-time (forward Euler) implementation does
 ABSURD = ["update_law.gamma=1e12", "update_law.integrator=euler"]
@@ -101,7 +101,7 @@ def test_diverged_member_is_masked_and_the_others_finish():
 
 
 def test_stop_ends_the_run_after_a_chunk():
-    t = grid(5.0)
+    t = grid(2.5 * CHUNK * DT)  # three chunks: stopped after the second
     calls = []
 
     def stop():

@@ -22,7 +22,9 @@ from nnaug.run import status
 from helpers import console_script
 
 #: a run that provably cannot finish before it is signalled: the most samples a run may have, thinly recorded
-ENDLESS = ["sim.t_final=10000", "sim.record_every=1000", "baseline=false", "sinks.tensorboard.weights_every=0"]
+#: a run that lasts minutes (eager torch: ~10 million samples at tens of microseconds each), signalled long before
+ENDLESS = ["sim.t_final=10000", "sim.engine=eager", "sim.record_every=1000", "baseline=false",
+           "sinks.tensorboard.weights_every=0"]
 
 
 def nnaug(*args, cwd=None, program="nnaug", timeout=300) -> subprocess.CompletedProcess:
@@ -292,7 +294,7 @@ def test_divergence_is_found_when_the_weights_blow_up(monkeypatch, compose_cfg):
     from nnaug.sim import driver
 
     cfg = compose_cfg(["experiment=fig6", "sim.t_final=4", "update_law.gamma=1e6", "update_law.integrator=euler",
-                       "sim.dt=0.01", "sim.divergence_bound=null"])
+                       "sim.dt=0.01", "sim.divergence_bound=null", "sim.engine=eager"])  # torch's detection
     p = pipeline.prepare(cfg)
     sim = pipeline.simulator(p)
     found, _ = pipeline.simulate(p, sim, True)

@@ -143,7 +143,7 @@ class Simulator(nn.Module):
 
     def __init__(self, system: FusedSystem, approximator: Approximator, update_law: UpdateLaw, spr,
                  friction: FrictionLaw | None, entries: list[tuple[str, int, float]], dt: float,
-                 limit: float | None = None, hedge: bool = False, engine: str = "torchscript"):
+                 limit: float | None = None, hedge: bool = False, engine: str = "native"):
         super().__init__()
         self.layout, self.realign, self.D_r = system.layout, system.realign, system.D_r
         self.entries, self.dt, self.hedge, self.engine = entries, float(dt), bool(hedge), engine
@@ -159,7 +159,7 @@ class Simulator(nn.Module):
     @classmethod
     def of_blocks(cls, plants: list[Plant], model, controller, compensator, spr, features: Features,
                   approximator: Approximator, update_law: UpdateLaw, dt: float, realign: bool = True,
-                  limit: float | None = None, hedge: bool = False, engine: str = "torchscript") -> Simulator:
+                  limit: float | None = None, hedge: bool = False, engine: str = "native") -> Simulator:
         """The loop of these blocks: ``plants`` one per member (or one for all), the linear blocks as
         python-control systems (:mod:`nnaug.interfaces`), the rest as modules."""
         entries = features.entries(dt)

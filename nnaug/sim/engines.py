@@ -60,7 +60,12 @@ def compiled(stepper, run, engine: str):
     process."""
     fast = _native(stepper, run) if engine == "native" else None
     if fast is not None:
-        yield fast
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)  # the kernel runs its own threads: torch's, spinning after each op, would slow them
+        try:
+            yield fast
+        finally:
+            torch.set_num_threads(threads)
         return
     stepper.bind(*run.views())
     strategy = _set_fusion_strategy([("STATIC", 0), ("DYNAMIC", 0)])

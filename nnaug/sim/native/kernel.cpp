@@ -12,7 +12,9 @@
 #include <stdint.h>
 #include <string.h>
 
+#include <atomic>
 #include <cmath>
+#include <limits>
 #include <thread>
 #include <utility>
 #include <vector>
@@ -31,10 +33,15 @@ float expf(float) noexcept;
 
 namespace {
 
+// the norm from which projection scales W back: 4 ulps inside the bound, since this kernel sums |W|^2 in another
+// order than torch, which records ||W||, and must not leave it a rounding above the bound
+template <typename T> static inline T reach(T bound) { return bound * (T(1) - T(4) * std::numeric_limits<T>::epsilon()); }
+
 inline float vexp(float x) { return expf(x); }
 inline double vexp(double x) { return exp(x); }
 // exp of these is normal: clamping the exponent keeps the far tails of the RBF out of the subnormal range
 // (every operation on a subnormal costs ~100 cycles on Intel cores) and NaN stays NaN
+
 template <typename T> struct Lim;
 template <> struct Lim<float> { static constexpr float LO = -87.0f; };
 template <> struct Lim<double> { static constexpr double LO = -708.0; };
@@ -237,7 +244,7 @@ static void update(const Segment<T> &s, int64_t b, const T *W, T y_ad, const T *
             norm2 += w_out[j] * w_out[j];
         }
         const T norm = sqrt(norm2);
-        if (norm > bound) {
+        if (norm > reach(bound)) {
             const T scale = (T(1) - T(1e-6)) * bound / norm;
             for (int64_t j = 0; j < nc; ++j) w_out[j] *= scale;
         }
@@ -513,7 +520,7 @@ template <typename T> static void update_block(const Segment<T> &s, BlockScratch
         }
     for (int m = 0; m < NB; ++m) {
         const T norm = sqrt(n2[m]);
-        cy[m] = norm > bound ? (T(1) - T(1e-6)) * bound / norm : T(1);
+        cy[m] = norm > reach(bound) ? (T(1) - T(1e-6)) * bound / norm : T(1);
     }
     for (int64_t c = 0; c < nc; ++c)
 #pragma omp simd
@@ -681,10 +688,12 @@ template <typename T> static void block(const Segment<T> &s, int64_t b0, BlockSc
     }
 }
 
-template <typename T> static void blocks(const Segment<T> &s, int64_t blk0, int64_t blk1) {
+// each thread takes the next block not yet taken, so that a thread slowed by another process's work on its
+// core leaves its share to the others
+template <typename T> static void blocks(const Segment<T> &s, std::atomic<int64_t> *next, int64_t n_blocks) {
     FlushSubnormals flush;  // each thread has its own MXCSR
     BlockScratch<T> w(s);
-    for (int64_t blk = blk0; blk < blk1; ++blk) block(s, blk * NB, w);
+    for (int64_t blk = (*next)++; blk < n_blocks; blk = (*next)++) block(s, blk * NB, w);
 }
 
 
@@ -701,12 +710,11 @@ template <typename T> static int run(const Segment<T> *s) {
         return 0;
     }
     const int64_t n_blocks = (s->B + NB - 1) / NB;
-    const int64_t threads = s->threads > 1 && n_blocks >= 2 * s->threads ? s->threads : 1;
-    const int64_t per = (n_blocks + threads - 1) / threads;
+    const int64_t threads = s->threads < n_blocks ? s->threads : n_blocks;
+    std::atomic<int64_t> next{0};
     std::vector<std::thread> pool;
-    for (int64_t t = 1; t < threads; ++t)
-        pool.emplace_back(blocks<T>, std::cref(*s), t * per, (t + 1) * per < n_blocks ? (t + 1) * per : n_blocks);
-    blocks(*s, 0, per < n_blocks ? per : n_blocks);
+    for (int64_t t = 1; t < threads; ++t) pool.emplace_back(blocks<T>, std::cref(*s), &next, n_blocks);
+    blocks(*s, &next, n_blocks);
     for (auto &th : pool) th.join();
     return 0;
 }

@@ -1,0 +1,126 @@
+"""The engines agree: ``sim.engine=native`` (the C++ kernel) gives eager torch's trajectory to rounding, on
+both of its paths (one member at a time below 16 members, blocks of 16 members from 16 on), with every law,
+per-member gains, centres and plants, friction, saturation and a second-order SPR filter; a loop the kernel
+cannot run goes to torch with one warning line; and the kernel finds each member's divergence at torch's sample.
+
+The kernel is compiled with ``-ffast-math`` (reassociated sums, vector exp), so it rounds differently from torch:
+float64 trajectories agree to ~1e-12 relative over these runs, float32 to ~1e-5 (the float32 rounding itself).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+import pytest
+import torch
+from my_approximator import CosineFeatures
+
+from nnaug.approximators import GaussianRBF
+from nnaug.features import DelayedIO
+from nnaug.linear import spr_filter
+from nnaug.plant import TorsionalPendulum
+from nnaug.update_laws import EModification, Projection, SigmaModification
+
+from helpers import DT, grid, make_loop, rel_rms, run, square_wave
+
+SIGNALS = ["y", "u", "y_m", "y_ad", "nu_ad", "nu_dc", "ytilde", "w_norm", "delta"]
+N_ETA = DelayedIO().n_eta(DT)
+
+
+def scenario(t_final=1.5):
+    """A compressed fig7: +-20 deg square wave of period 1 s, the four-tone disturbance, the element on from 0.3 s
+    and off over [0.9, 1.1) s (a second switch-on), so that friction, saturation and realignment all act."""
+    t = grid(t_final)
+    V_d = 0.4 * (torch.sin(t) + torch.sin(3 * t) + torch.sin(15.7 * t) + torch.sin(27.7 * t))
+    y_c = square_wave(t, math.radians(20), math.radians(-20), 1.0)
+    return t, y_c, V_d, lambda t: (t >= 0.3) & ((t < 0.9) | (t >= 1.1))
+
+
+def both(batch, dtype=torch.float64, record_every=1, weights_every=0, **blocks):
+    """The same loop run by the native kernel and by eager torch: (native signals, eager signals, native traj)."""
+    t, y_c, V_d, on = scenario()
+    out = []
+    for engine in ("native", "eager"):
+        loop = make_loop(engine=engine, limit=1.5, **{k: v() for k, v in blocks.items()}).to(dtype)
+        sig, traj = run(loop, t, y_c, V_d, adaptive=on, batch=batch, squeeze=False, record_every=record_every,
+                        weights_every=weights_every)
+        out.append((sig, traj))
+    (native, tn), (eager, te) = out
+    assert tn.status == te.status
+    return native, eager, tn, te
+
+
+def assert_agree(native, eager, rtol):
+    for name in SIGNALS:
+        a, b = native[name].astype(np.float64), eager[name].astype(np.float64)
+        assert a.shape == b.shape, name
+        for m in range(a.shape[0]):
+            assert rel_rms(a[m], b[m]) < rtol, f"{name}[{m}]: relative RMS {rel_rms(a[m], b[m]):.3g}"
+
+
+LAWS = {"sigma": lambda B: SigmaModification.stack([SigmaModification(50.0 + 10 * b, 0.5) for b in range(B)]),
+        "emod": lambda B: EModification.stack([EModification(100.0, 0.2 + 0.05 * b) for b in range(B)]),
+        "projection": lambda B: Projection.stack([Projection(50.0 + 10 * b, 0.06) for b in range(B)])}
+
+
+@pytest.mark.parametrize("law", list(LAWS))
+@pytest.mark.parametrize("batch", [2, 18])
+def test_native_matches_eager_per_law(batch, law):
+    """Per-member gains, one member at a time (2) and in blocks (18: one full block and a part)."""
+    native, eager, traj, _ = both(batch, update_law=lambda: LAWS[law](batch))
+    assert traj.status == ["ok"] * batch
+    assert np.abs(native["w_norm"] - native["w_norm"][0]).max() > 1e-4  # the members differ
+    assert (np.abs(native["delta"] - native["u"]) > 1e-3).any()  # the actuator saturated
+    assert_agree(native, eager, 1e-9)
+
+
+def test_native_blocks_with_own_centres_plants_and_second_order_filter():
+    """Each member its own RBF centres (seed) and its own plant (J, K, friction), a second-order SPR filter,
+    every 3rd sample recorded and weight snapshots: the blocked path's per-member data and strides."""
+    B = 17
+    plants = [TorsionalPendulum(J=[0.010381, 0.010381, 0.010381 * (0.8 + 0.025 * b)], K=2.6574 * (1.2 - 0.02 * b),
+                                coulomb=0.004 + 0.0002 * b, stiction=0.008) for b in range(B)]
+    rbf = lambda: GaussianRBF.stack([GaussianRBF(N_ETA, seed=s) for s in range(B)])  # noqa: E731
+    native, eager, traj, te = both(B, record_every=3, weights_every=50, plant=lambda: plants, approximator=rbf,
+                                   spr=lambda: spr_filter([1.0, 3.0, 2.0]))
+    assert traj.status == ["ok"] * B
+    assert_agree(native, eager, 1e-9)
+    assert traj.weights.keys() == te.weights.keys() and len(traj.weight_times) == len(te.weight_times) > 20
+    for name in traj.weights:
+        np.testing.assert_allclose(traj.weights[name], te.weights[name], rtol=1e-8, atol=1e-12, err_msg=name)
+
+
+@pytest.mark.parametrize("batch", [1, 16])
+def test_native_matches_eager_in_float32(batch):
+    native, eager, traj, _ = both(batch, dtype=torch.float32)
+    assert traj.status == ["ok"] * batch and native["y"].dtype == np.float32
+    assert_agree(native, eager, 2e-4)
+
+
+@pytest.mark.parametrize("batch", [3, 16])
+def test_native_finds_divergence_at_torchs_sample(batch):
+    """Member 1 diverges (an enormous gain, Euler-integrated); the others run on as they would alone."""
+    gammas = [100.0] * batch
+    gammas[1] = 1e12
+    law = lambda: SigmaModification.stack([SigmaModification(g, 0.5, integrator="euler") for g in gammas])  # noqa: E731
+    native, eager, traj, te = both(batch, update_law=law)
+    assert traj.status[1] == "diverged" and traj.status.count("ok") == batch - 1
+    assert traj.t_diverged == te.t_diverged
+    keep = [m for m in range(batch) if m != 1]
+    assert_agree({k: v[keep] for k, v in native.items()}, {k: v[keep] for k, v in eager.items()}, 1e-9)
+
+
+def test_a_loop_the_kernel_cannot_run_goes_to_torch_with_one_line(caplog):
+    """A user's approximator: the native engine warns once, in one line naming the class, and runs on torch."""
+    t, y_c, V_d, on = scenario(0.6)
+    sigs = []
+    for engine in ("native", "eager"):
+        loop = make_loop(engine=engine, approximator=CosineFeatures(N_ETA, 16))
+        with caplog.at_level(logging.WARNING, logger="nnaug.sim.engines"):
+            sigs.append(run(loop, t, y_c, V_d, adaptive=on)[0])
+    lines = [r.getMessage() for r in caplog.records if "native" in r.getMessage()]
+    assert len(lines) == 1 and "\n" not in lines[0] and "CosineFeatures" in lines[0]
+    for name in SIGNALS:
+        np.testing.assert_allclose(sigs[0][name], sigs[1][name], rtol=1e-12, atol=1e-14, err_msg=name)
