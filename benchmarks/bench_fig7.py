@@ -1,8 +1,10 @@
-"""Speed of the fig7 experiment: loop time of one run and wall time of the whole command.
+"""Speed of the fig7 experiment: loop time of one run, wall time of the whole command, and its start-up.
 
     python benchmarks/bench_fig7.py [--repeat 3] [--no-command]
 
-Prints one JSON line per figure.
+Prints one JSON line per figure. The start-up (``fig7_startup``) is the command's time to its first simulated
+sample, measured as the whole command with a run of one sample and no outputs but metrics.json (imports,
+configuration, validation, design checks, building and loading the loop).
 """
 
 import argparse
@@ -39,15 +41,27 @@ def main() -> None:
                               "loop_s_median": statistics.median(walls), "loop_s_min": min(walls),
                               "loop_s_first": walls[0], "us_per_step": 1e6 * statistics.median(walls) / steps}))
     if not args.no_command:
-        walls = []
-        for _ in range(args.repeat):
-            with tempfile.TemporaryDirectory() as tmp:
-                start = time.perf_counter()
-                subprocess.run(["nnaug", "experiment=fig7", f"hydra.run.dir={tmp}"], check=True,
-                               stdout=subprocess.DEVNULL)
-                walls.append(time.perf_counter() - start)
-        print(json.dumps({"bench": "fig7_command", "command": "nnaug experiment=fig7", "wall_s_median":
-                          statistics.median(walls), "wall_s_min": min(walls), "python": sys.version.split()[0]}))
+        for bench, extra in (("fig7_command", []), ("fig7_startup", STARTUP)):
+            walls = command_walls(extra, args.repeat)
+            print(json.dumps({"bench": bench, "command": " ".join(["nnaug", "experiment=fig7", *extra]),
+                              "wall_s_median": statistics.median(walls), "wall_s_min": min(walls),
+                              "python": sys.version.split()[0]}))
+
+
+#: the overrides that leave only the start-up of the command: one sample, no baseline, no plots or TensorBoard
+STARTUP = ["sim.t_final=0.001", "baseline=false", "~sinks.plots", "~sinks.tensorboard"]
+
+
+def command_walls(extra: list[str], repeat: int) -> list[float]:
+    """Wall times of ``nnaug experiment=fig7 *extra``, each into a fresh directory."""
+    walls = []
+    for _ in range(repeat):
+        with tempfile.TemporaryDirectory() as tmp:
+            start = time.perf_counter()
+            subprocess.run(["nnaug", "experiment=fig7", *extra, f"hydra.run.dir={tmp}"], check=True,
+                           stdout=subprocess.DEVNULL)
+            walls.append(time.perf_counter() - start)
+    return walls
 
 
 if __name__ == "__main__":

@@ -238,8 +238,8 @@ def test_sweep_goes_on_past_failed_runs(cli):
     assert "Traceback" not in stderr
 
 
-#: simulated seconds of the runs that are signalled: 600 000 samples, some seconds of loop at the least,
-#: while the signal comes before the loop starts (the run stops after its first chunk of samples)
+#: simulated seconds of the runs that are signalled: 600 000 samples on eager torch (tens of microseconds each),
+#: seconds of loop on any CPU, while the signal comes before the loop starts (the run stops after its first chunk)
 LONG_RUN_S = 600
 
 
@@ -250,7 +250,7 @@ def killed(tmp_path_factory):
     built. Name -> (run dir, exit status, stdout, stderr)."""
     root = tmp_path_factory.mktemp("killed")
     procs = {sig: (root / sig.name, start(root / sig.name, "experiment=fig7", f"sim.t_final={LONG_RUN_S}",
-                                          "sinks.tensorboard.weights_every=0"))
+                                          "sim.engine=eager", "sinks.tensorboard.weights_every=0"))
              for sig in (signal.SIGINT, signal.SIGTERM)}
     out = {}
     for sig, (run_dir, p) in procs.items():
