@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from typing import Annotated
@@ -99,8 +100,17 @@ class DelayLine:
                 S[slot, ((slot - lag // self.d) % self.n_slots) * w + signals.index(name), i] = 1.0 / scale
         self.S = S.unbind(0)
         self.reach = max(lags)  # samples back from the present that eta reads
-        self.rows = self.G.unbind(1)
-        self.slots = [[row[:, s * w:(s + 1) * w] for s in range(self.n_slots)] for row in self.rows]
+        self.w = w
+
+    @functools.cached_property
+    def rows(self) -> tuple[torch.Tensor, ...]:
+        """The views of ``G``'s rows (B, n_slots·w), made when torch steps the loop (the native kernel uses ``G``)."""
+        return self.G.unbind(1)
+
+    @functools.cached_property
+    def slots(self) -> list[list[torch.Tensor]]:
+        """The views of each row's slots (B, w)."""
+        return [[row[:, s * self.w:(s + 1) * self.w] for s in range(self.n_slots)] for row in self.rows]
 
     def push(self, k: int, sample: torch.Tensor) -> None:
         """Store the signals of step ``k`` (B, w)."""
