@@ -8,7 +8,7 @@ import warnings
 
 import torch
 
-__all__ = ["ENGINES", "compiled"]
+__all__ = ["ENGINES", "build", "compiled"]
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +37,16 @@ def _script(stepper):
         return stepper
 
 
+def build(sim) -> None:
+    """Build (or load from the cache) the native kernel of the simulator ``sim`` now, so that its first run's loop
+    time leaves the build out; a build that fails is left for that run, which then says why and runs on torch."""
+    from nnaug.sim import native
+
+    if native.unsupported(sim.stepper, sim.b_nu.device) is None:
+        with contextlib.suppress(RuntimeError, OSError):
+            native.library(native.sizes(sim))
+
+
 def _native(stepper, run):
     """The native stepper for the run, or None (with a one-line warning saying why) when it cannot run it."""
     from nnaug.sim import native
@@ -45,7 +55,7 @@ def _native(stepper, run):
     if reason is None:
         try:
             return native.NativeStepper(stepper, run)
-        except RuntimeError as err:
+        except (RuntimeError, OSError) as err:  # no compiler, a failed build, a cache it cannot write
             reason = str(err)
     log.warning("sim.engine=native: running on torch instead: the native kernel cannot run this loop (%s)", reason)
     return None

@@ -31,7 +31,7 @@ from nnaug.plant import CoulombStiction
 from nnaug.sim.stepper import NoFriction
 from nnaug.update_laws import EModification, Projection, SigmaModification
 
-__all__ = ["unsupported", "library", "NativeStepper", "SOURCE", "FLAGS"]
+__all__ = ["unsupported", "sizes", "library", "NativeStepper", "SOURCE", "FLAGS"]
 
 SOURCE = Path(__file__).with_name("kernel.cpp")
 #: -ffast-math lets gcc call libmvec's vector exp and reassociate; -fno-finite-math-only keeps NaN and Inf
@@ -53,6 +53,13 @@ def unsupported(stepper, device: torch.device) -> str | None:
     if type(stepper.friction) not in (NoFriction, CoulombStiction):
         return f"it has no {type(stepper.friction).__name__} (only CoulombStiction)"
     return None
+
+
+def sizes(sim) -> tuple[tuple[str, int], ...]:
+    """The problem sizes the kernel of the simulator ``sim`` is compiled for (:func:`library`)."""
+    layout = sim.layout
+    return (("width", layout.width), ("n_e", layout.n_e), ("n_xv", layout.n_x + 1), ("n_eta", len(sim.entries)),
+            ("n_c", sim.stepper.approximator.n_basis), ("n_sample", layout.n_features))
 
 
 def _cache() -> Path:
@@ -133,11 +140,7 @@ class NativeStepper:
     call of it."""
 
     def __init__(self, stepper, run):
-        layout = run.sim.layout
-        sizes = (("width", layout.width), ("n_e", layout.n_e), ("n_xv", layout.n_x + 1),
-                 ("n_eta", len(run.sim.entries)), ("n_c", stepper.approximator.n_basis),
-                 ("n_sample", layout.n_features))
-        self.lib = library(sizes)
+        self.lib = library(sizes(run.sim))
         f64 = run.H.dtype == torch.float64
         self.ct = ctypes.c_double if f64 else ctypes.c_float
         self.fn = self.lib.nnaug_segment_f64 if f64 else self.lib.nnaug_segment_f32
