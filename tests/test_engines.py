@@ -124,3 +124,28 @@ def test_a_loop_the_kernel_cannot_run_goes_to_torch_with_one_line(caplog):
     assert len(lines) == 1 and "\n" not in lines[0] and "CosineFeatures" in lines[0]
     for name in SIGNALS:
         np.testing.assert_allclose(sigs[0][name], sigs[1][name], rtol=1e-12, atol=1e-14, err_msg=name)
+
+
+@pytest.mark.parametrize("cause", ["no_compiler", "cache_under_a_file"])
+def test_a_kernel_that_cannot_be_built_goes_to_torch_with_one_line(cause, tmp_path, monkeypatch, caplog):
+    """No C++ compiler, or a cache directory that cannot be made: the run says so in one line and runs on torch."""
+    from nnaug.sim import native
+
+    (tmp_path / "file").write_text("")
+    cache = tmp_path / ("file" if cause == "cache_under_a_file" else "fresh") / "cache"
+    monkeypatch.setenv("NNAUG_CACHE_DIR", str(cache))
+    if cause == "no_compiler":
+        monkeypatch.setenv("CXX", str(tmp_path / "no-such-compiler"))
+    native.library.cache_clear()
+    t, y_c, V_d, on = scenario(0.6)
+    try:
+        with caplog.at_level(logging.WARNING, logger="nnaug.sim.engines"):
+            sig, traj = run(make_loop(engine="native"), t, y_c, V_d, adaptive=on)
+    finally:
+        native.library.cache_clear()  # the other tests load the kernel from the usual cache again
+    lines = [r.getMessage() for r in caplog.records if "sim.engine=native" in r.getMessage()]
+    assert len(lines) == 1 and "\n" not in lines[0] and "running on torch" in lines[0]
+    ref, _ = run(make_loop(engine="eager"), t, y_c, V_d, adaptive=on)
+    assert traj.status == ["ok"]
+    for name in SIGNALS:
+        np.testing.assert_allclose(sig[name], ref[name], rtol=1e-12, atol=1e-14, err_msg=name)
