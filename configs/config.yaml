@@ -28,7 +28,8 @@ sim:
 
 batch:               # per-member values in one process, e.g. '+batch.values={update_law.gamma: [50, 100]}'
   mode: grid         # grid: every combination | zip: the lists side by side
-  values: {}         # key: list, "range(a, b[, step])", "linspace(a, b, n)" or "logspace(a, b, n)"
+  values: {}         # key: list, "range(a, b[, step])", "linspace(a, b, n)", "logspace(a, b, n)", "uniform(a, b, n)" or "normal(mean, std, n)"
+  seed: null         # seed of the uniform/normal draws of batch.values (each key its own stream); null: the run's seed
   rank_by: rms_y_ynom  # metric that ranks the members in metrics.json's "best" (smaller is better)
   rank_phase: null   # phase of that metric; null: the scenario's last phase
   best: 5            # members listed in "best"

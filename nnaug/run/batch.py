@@ -6,8 +6,9 @@
 
 gives 3 x 4 = 12 members (``batch.mode=grid``); ``batch.mode=zip`` pairs equal-length lists instead. A
 value is a list, or one of ``range(start, stop[, step])``, ``linspace(start, stop, n)``, ``logspace(a, b, n)``
-(``10**a`` to ``10**b``). Every spec is sized before anything is allocated, and each member's value is
-checked by the rule of its key, as the same value of a single run would be.
+(``10**a`` to ``10**b``), or a seeded random draw ``uniform(a, b, n)`` or ``normal(mean, std, n)``
+(:func:`draw`). Every spec is sized before anything is allocated, and each member's value is checked by the
+rule of its key, as the same value of a single run would be.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from __future__ import annotations
 import itertools
 import math
 import re
+import zlib
 from collections.abc import Mapping
 
 import numpy as np
@@ -22,13 +24,15 @@ import numpy as np
 from nnaug.rules import ConfigError, is_list, refuse, show
 from nnaug.run.schema import MAX_SAMPLES, per_member_keys
 
-__all__ = ["MAX_MEMBERS", "parse_values", "expand", "check_size"]
+__all__ = ["MAX_MEMBERS", "parse_values", "draw", "batch_seed", "expand", "check_size"]
 
 #: most members of one batch
 MAX_MEMBERS = 10**6
 
-_FORM = re.compile(r"^\s*(range|linspace|logspace)\((.*)\)\s*$")
-_ALLOWED = "allowed a list, range(a, b[, step]), linspace(a, b, n) or logspace(a, b, n)"
+_FORM = re.compile(r"^\s*(range|linspace|logspace|uniform|normal)\((.*)\)\s*$")
+_ALLOWED = ("allowed a list, range(a, b[, step]), linspace(a, b, n), logspace(a, b, n), uniform(a, b, n) or "
+            "normal(mean, std, n)")
+_DRAWS = ("uniform", "normal")
 
 
 def _numbers(key: str, spec: str, text: str) -> list[float]:
@@ -56,9 +60,36 @@ def _range(key: str, spec: str, args: list[float]) -> list:
     return [int(v) for v in values] if all(a.is_integer() for a in args) else [float(v) for v in values]
 
 
-def parse_values(key: str, spec) -> list:
-    """The list of values ``key`` takes across the members, from its spec; refused in one line naming
-    ``batch.values.<key>`` when the spec is malformed, empty or too long."""
+def draw(key: str, form: str, a: float, b: float, n: int, seed: int) -> list[float]:
+    r"""``n`` seeded random values of ``key``: ``uniform`` on :math:`[a, b)` or ``normal`` with mean
+    :math:`a` and standard deviation :math:`b`.
+
+    The generator is numpy's ``default_rng([seed, crc32(key)])``: the same seed and key give the same
+    values, bit for bit, and each key has a stream of its own, so adding or removing another drawn key
+    leaves this key's values as they were.
+    """
+    rng = np.random.default_rng([seed, zlib.crc32(key.encode())])
+    values = rng.uniform(a, b, n) if form == "uniform" else rng.normal(a, b, n)
+    return [float(v) for v in values]
+
+
+def _sized(key: str, spec: str, form: str, args: list[float]) -> int:
+    """The ``n`` of a ``(a, b, n)`` spec, refused unless it is an integer in [1, MAX_MEMBERS] and, for a draw,
+    ``a < b`` (uniform) or ``std > 0`` (normal)."""
+    names = "(mean, std, n)" if form == "normal" else "(a, b, n)" if form == "uniform" else "(start, stop, n)"
+    if len(args) != 3 or not args[2].is_integer() or not 1 <= args[2] <= MAX_MEMBERS:
+        raise refuse(f"batch.values.{key}", spec, f"{form} takes {names} with n an integer in [1, {MAX_MEMBERS:.0e}]")
+    if form == "uniform" and not args[0] < args[1]:
+        raise refuse(f"batch.values.{key}", spec, "uniform(a, b, n) needs a < b")
+    if form == "normal" and not args[1] > 0:
+        raise refuse(f"batch.values.{key}", spec, "normal(mean, std, n) needs std > 0")
+    return int(args[2])
+
+
+def parse_values(key: str, spec, seed: int = 0) -> list:
+    """The list of values ``key`` takes across the members, from its spec; a draw (``uniform``, ``normal``)
+    from ``seed`` (:func:`draw`). Refused in one line naming ``batch.values.<key>`` when the spec is
+    malformed, empty or too long."""
     if isinstance(spec, str):
         match = _FORM.match(spec)
         if not match:
@@ -66,11 +97,11 @@ def parse_values(key: str, spec) -> list:
         form, args = match.group(1), _numbers(key, spec, match.group(2))
         if form == "range":
             return _range(key, spec, args)
-        if len(args) != 3 or not args[2].is_integer() or not 1 <= args[2] <= MAX_MEMBERS:
-            raise refuse(f"batch.values.{key}", spec, f"{form} takes (start, stop, n) with n an integer in "
-                                                      f"[1, {MAX_MEMBERS:.0e}]")
+        n = _sized(key, spec, form, args)
+        if form in _DRAWS:
+            return draw(key, form, args[0], args[1], n, seed)
         space = np.linspace if form == "linspace" else np.logspace
-        return [float(v) for v in space(args[0], args[1], int(args[2]))]
+        return [float(v) for v in space(args[0], args[1], n)]
     values = list(spec) if is_list(spec) else [spec]
     if not values:
         raise ConfigError(f"batch.values.{key}: empty; {_ALLOWED}")
@@ -89,6 +120,11 @@ def _flatten(d: Mapping, prefix: str = "") -> dict:
     return out
 
 
+def batch_seed(c: Mapping) -> int:
+    """The seed of the random draws of ``batch.values``: ``batch.seed``, or the run's ``seed`` when null."""
+    return c["seed"] if c["batch"].get("seed") is None else c["batch"]["seed"]
+
+
 def expand(c: Mapping) -> tuple[int, dict[str, list]]:
     """The number of members and each per-member key's values (one a member), from ``batch.values`` and
     ``batch.mode`` of the resolved configuration ``c``; every value checked by its key's rule.
@@ -103,7 +139,8 @@ def expand(c: Mapping) -> tuple[int, dict[str, list]]:
         if key not in allowed:
             raise ConfigError(f"batch.values.{key}: not a per-member key of this configuration; per-member keys: "
                               f"{', '.join(allowed)}")
-    lists = {key: parse_values(key, v) for key, v in spec.items()}
+    seed = batch_seed(c)
+    lists = {key: parse_values(key, v, seed) for key, v in spec.items()}
     for key, values in lists.items():
         for b, value in enumerate(values):
             try:

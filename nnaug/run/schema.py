@@ -98,8 +98,11 @@ KEYS: dict[str, Key] = {
     "sim.engine": Key(choice(*ENGINES), "how the per-sample work runs: native (a C++ kernel for the built-in "
                       "blocks), torchscript (compiled where it can be) or eager (plain torch, the reference)"),
     "batch.mode": Key(choice("grid", "zip"), "grid: every combination of batch.values; zip: the lists side by side"),
-    "batch.values": Key(MAPPING, "per-member values: key: a list, range(a, b[, step]), linspace(a, b, n) or "
-                        "logspace(a, b, n) (docs/batches.md)"),
+    "batch.values": Key(MAPPING, "per-member values: key: a list, range(a, b[, step]), linspace(a, b, n), "
+                        "logspace(a, b, n), or a seeded draw uniform(a, b, n) or normal(mean, std, n) "
+                        "(docs/batches.md)"),
+    "batch.seed": Key(optional(SEED), "seed of the draws of batch.values, each key a stream of its own; null: the "
+                      "run's seed"),
     "batch.rank_by": Key(STRING, "metric that ranks the members in metrics.json's best (smaller is better)"),
     "batch.rank_phase": Key(optional(STRING), "phase of that metric; null: the scenario's last phase"),
     "batch.best": Key(integer(0, MAX_SAMPLES), "members listed in best"),
