@@ -97,6 +97,12 @@ class TorsionalPendulum(Plant):
         Sliding friction on disk 3 (N·m).
     stiction : float
         Static friction on disk 3 (N·m), ``stiction >= coulomb``; 0: no friction.
+    J3_scale : float
+        Factor on disk 3's inertia, :math:`J_3 \leftarrow s_J J_3`: one number a member, which a batch can draw
+        (fig12's bottom disk is 1.5 times heavier).
+    friction_scale : float
+        Factor on both friction levels, :math:`(f_c, f_s) \leftarrow s_f (f_c, f_s)`, which keeps
+        ``stiction >= coulomb`` for any draw.
     output_disk : int
         Regulated output: 3 (collocated) or 2 (middle disk).
     integrator : {"rk4", "zoh"}
@@ -104,7 +110,7 @@ class TorsionalPendulum(Plant):
         matrix exponential.
 
     Every parameter but ``output_disk`` and ``integrator`` may differ between batch members (an ensemble
-    of plants).
+    of plants). ``J``, ``coulomb`` and ``stiction`` are the values after the scales.
     """
 
     #: index of disk 3's velocity in the state, where friction acts
@@ -120,16 +126,19 @@ class TorsionalPendulum(Plant):
         K_d: Annotated[float, FINITE, PER_MEMBER] = 0.05,
         coulomb: Annotated[float, NONNEGATIVE, PER_MEMBER] = 0.006,
         stiction: Annotated[float, NONNEGATIVE, PER_MEMBER] = 0.008,
+        J3_scale: Annotated[float, POSITIVE, PER_MEMBER] = 1.0,
+        friction_scale: Annotated[float, NONNEGATIVE, PER_MEMBER] = 1.0,
         output_disk: Annotated[int, choice(1, 2, 3)] = 3,
         integrator: Annotated[str, choice(*INTEGRATORS)] = "rk4",
     ):
         super().__init__()
         self.J = [float(J)] * 3 if np.isscalar(J) else [float(j) for j in J]
+        self.J[2] *= float(J3_scale)
         self.K, self.B, self.K_vt, self.K_d = float(K), float(B), float(K_vt), float(K_d)
-        self.coulomb, self.stiction = float(coulomb), float(stiction)
-        if self.stiction < self.coulomb:
+        if stiction < coulomb:
             raise refuse("plant.stiction", stiction, f"must be >= plant.coulomb={coulomb:g} "
                                                      "(static >= sliding friction)")
+        self.coulomb, self.stiction = float(coulomb) * friction_scale, float(stiction) * friction_scale
         self.output_disk, self.integrator = int(output_disk), integrator
 
     @property
