@@ -10,7 +10,7 @@ __all__ = ["METRICS", "metric_names", "phase_mask", "rms", "amplitude_at", "run_
            "rank", "unit", "in_unit", "lookup", "fmt"]
 
 #: the per-phase metrics besides the amplitudes ``amp_y@<w>`` at ``metrics.frequencies``
-METRICS = ("rms_y_ynom", "rms_y_yc", "rms_ytilde", "max_abs_u")
+METRICS = ("rms_y_ynom", "peak_y_ynom", "rms_y_yc", "rms_ytilde", "max_abs_u")
 
 
 def metric_names(frequencies) -> list[str]:
@@ -48,7 +48,7 @@ def amplitude_at(t: np.ndarray, x: np.ndarray, omega: float, mask: np.ndarray) -
 def run_metrics(sig: dict[str, np.ndarray], phases: dict, frequencies=()) -> dict:
     """Per-phase metrics of one member (signals of shape (T,)).
 
-    For each phase: ``rms_y_ynom`` = rms(y - y_nom), ``rms_y_yc`` = rms(y - y_c),
+    For each phase: ``rms_y_ynom`` = rms(y - y_nom), ``peak_y_ynom`` = max |y - y_nom|, ``rms_y_yc`` = rms(y - y_c),
     ``rms_ytilde`` = rms(y_m - y), ``max_abs_u``, and ``amp_y@w`` = amplitude of y at each of
     ``frequencies``. Angles in rad, voltages in V.
     """
@@ -58,6 +58,7 @@ def run_metrics(sig: dict[str, np.ndarray], phases: dict, frequencies=()) -> dic
         m = phase_mask(t, intervals)
         entry = {
             "rms_y_ynom": rms(sig["y"] - sig["y_nom"], m),
+            "peak_y_ynom": float(np.max(np.abs(sig["y"] - sig["y_nom"])[m])) if m.any() else float("nan"),
             "rms_y_yc": rms(sig["y"] - sig["y_c"], m),
             "rms_ytilde": rms(sig["y_m"] - sig["y"], m),
             "max_abs_u": float(np.max(np.abs(sig["u"][m]))) if m.any() else float("nan"),
@@ -93,7 +94,7 @@ def rank(members: list[dict], metric: str, phase: str, n: int) -> list[dict]:
 
 def unit(metric: str) -> str:
     """Unit a metric is reported in: ``deg`` for angles (stored in rad), ``V``, or none."""
-    if metric.startswith(("rms_", "amp_y@")):
+    if metric.startswith(("rms_", "peak_", "amp_y@")):
         return "deg"
     return "V" if metric == "max_abs_u" else ""
 

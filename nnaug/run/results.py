@@ -3,7 +3,8 @@
 One run: its status, the loop's wall time, the final weight norm and per phase of the scenario the metrics
 of :func:`nnaug.metrics.run_metrics`, with the linear controller alone (``baseline``) and the ratio. A batch:
 the same for each member (``members``), the batch's status (:func:`nnaug.metrics.batch_status`), the best
-members (``best``), and at the top level the figures of the best member.
+members (``best``), at the top level the figures of the best member and, with the linear controller alone,
+the ``robustness`` summary over the members (:mod:`nnaug.run.robustness`).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import math
 from collections.abc import Mapping
 
 from nnaug import metrics as M
+from nnaug.run.robustness import robustness
 from nnaug.sim.trajectory import Trajectory
 
 __all__ = ["member_metrics", "run_result", "summary_pairs", "summary_line"]
@@ -50,8 +52,9 @@ def run_result(c: Mapping, columns: dict[str, list], traj: Trajectory, base: Tra
     top = best[0]["member"] if best else next((m["member"] for m in members if m["status"] == "ok"), 0)
     shown = {k: members[top][k] for k in ("t_diverged", "t_end", "w_norm_final", "phases", "baseline", "ratio")
              if k in members[top]}
+    spread = {"robustness": robustness(members)} if base is not None else {}
     return {**head, "status": M.batch_status(statuses), "n_members": traj.batch,
-            "n_diverged": traj.status.count("diverged"), "member_shown": top, **shown, "best": best,
+            "n_diverged": traj.status.count("diverged"), "member_shown": top, **shown, **spread, "best": best,
             "members": members}
 
 
@@ -60,9 +63,20 @@ def summary_pairs(c: Mapping, phases: dict) -> list[list[str]]:
     return [list(p) for p in c["metrics"]["summary"]] or ([[list(phases)[-1], "rms_y_ynom"]] if phases else [])
 
 
+def _spread(result: dict, phase: str, metric: str) -> str:
+    """The robustness summary of one metric: median, p90 and worst with (and without) the element, improved."""
+    entry = result["robustness"]["phases"][phase][metric]
+    stats = ", ".join(f"{name} {M.fmt(M.in_unit(M.lookup(entry, ('with', name)), metric), M.unit(metric))}"
+                      f" ({M.fmt(M.in_unit(M.lookup(entry, ('without', name)), metric), M.unit(metric))})"
+                      for name in ("median", "p90", "worst"))
+    return f" over members {stats}, improved in {entry['improved']:.0%}"
+
+
 def summary_line(result: dict) -> str:
     """One line: status, loop time, final weight norm and the summary metrics, with their ratio to the linear
-    controller alone when it was run; for a batch, its members' statuses and the member shown."""
+    controller alone when it was run; for a batch, its members' statuses and the member shown and, with the
+    linear controller alone, each summary metric's median, 90th percentile and worst over the members with
+    (without) the element and the fraction of members it improves."""
     t_div = result.get("t_diverged")
     status = result["status"] if t_div is None else f"{result['status']} at t={t_div:g}s"
     parts = [f"{result['experiment']}: status={status} loop={result.get('loop_wall_s', math.nan):.2f}s"]
@@ -75,5 +89,7 @@ def summary_line(result: dict) -> str:
         text = f"{metric}[{phase}]={M.fmt(value, M.unit(metric))}"
         if "ratio" in result:
             text += f" ({M.fmt(M.lookup(result, ('ratio', phase, metric)), 'x')} vs linear alone)"
+        if "robustness" in result:
+            text += _spread(result, phase, metric)
         parts.append(text)
     return " | ".join(parts)
