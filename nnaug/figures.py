@@ -1,5 +1,6 @@
 """Paper-style figures of a run (Figs. 6 and 7): output against command and y_nom, and the control;
-and the tracking error with the weight norm.
+and the tracking error with the weight norm. For a plant ensemble, the envelope of the output over the
+members and the histogram of the per-member ratio of a metric with and without the element.
 
 Drawn with matplotlib's object-oriented API on figures of their own (no ``pyplot``), so that importing
 this module leaves the user's backend alone (notebooks included).
@@ -8,6 +9,7 @@ this module leaves the user's backend alone (notebooks included).
 from __future__ import annotations
 
 import io
+import warnings
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -16,7 +18,7 @@ from matplotlib.patches import Patch
 from matplotlib.ticker import LogFormatter
 from PIL import Image
 
-__all__ = ["response_figure", "error_figure", "running_rms", "png"]
+__all__ = ["response_figure", "error_figure", "ensemble_figure", "envelope", "running_rms", "png"]
 
 AUGMENTED, BASELINE = "tab:blue", "tab:red"
 #: colours of a saved PNG: a palette keeps a line plot ~3x smaller than RGBA, with no visible loss
@@ -150,6 +152,58 @@ def error_figure(sig: dict[str, np.ndarray], baseline: dict[str, np.ndarray] | N
     axes[-1, 0].set_xlabel("time (s)")
     fig.suptitle(title)
     _legend_above(ax_e, extra)
+    fig.tight_layout()
+    return fig
+
+
+def envelope(y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Minimum, median and maximum over the members (rows) of ``y`` (B, T) at each sample, the NaN samples
+    of a diverged member left out (NaN where every member has diverged)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN sample
+        return np.nanmin(y, 0), np.nanmedian(y, 0), np.nanmax(y, 0)
+
+
+def ensemble_figure(sig: dict[str, np.ndarray], baseline: dict[str, np.ndarray], ratios: dict[str, np.ndarray],
+                    title: str, adaptive_windows=(), linear_on: float = 0.0):
+    r"""The output of a batch over its members against time, and the per-member ratios of metrics.
+
+    Above: the envelope (:func:`envelope`: the min-max band and the median line) of :math:`y` (deg) over
+    the members with the adaptive element (``sig``, (B, T) signals) and without (``baseline``), with
+    :math:`y_c` and :math:`y_{nom}` (their median over the members). Below, one panel per entry of
+    ``ratios`` (label -> the finite per-member ratios :math:`m^{with}_b / m^{without}_b`): their histogram
+    on log-spaced bins, with the ratio 1 (no change) marked.
+    """
+    t, deg = sig["t"], np.degrees
+    fig = Figure(figsize=(9, 7))
+    grid = fig.add_gridspec(2, max(1, len(ratios)), height_ratios=[3, 2])
+    ax_y = fig.add_subplot(grid[0, :])
+    ax_y.plot(t, deg(sig["y_c"]), color="0.2", lw=1.0, label="command $y_c$")
+    sides = ((baseline, BASELINE, "--", "linear controller alone"), (sig, AUGMENTED, "-", "augmented"))
+    for s, color, ls, label in sides:
+        lo, mid, hi = envelope(deg(s["y"]))
+        ax_y.fill_between(s["t"], lo, hi, color=color, alpha=0.2, lw=0, label=f"$y$ min-max, {label}")
+        ax_y.plot(s["t"], mid, color=color, lw=1.1, ls=ls, label=f"$y$ median, {label}")
+    ax_y.plot(t, envelope(deg(np.atleast_2d(sig["y_nom"])))[1], color="tab:green", lw=0.9,
+              label="ideal (model) response $y_{nom}$")
+    extra = _schedule((ax_y,), (sig, baseline), adaptive_windows, linear_on)
+    ax_y.set_ylabel("output angle $y$ (deg)")
+    ax_y.set_xlabel("time (s)")
+    _legend_above(ax_y, extra)
+    for i, (label, r) in enumerate(ratios.items()):
+        ax = fig.add_subplot(grid[1, i])
+        r = r[np.isfinite(r) & (r > 0)]
+        if r.size:
+            lo, hi = r.min(), r.max()
+            ax.hist(r, bins=np.geomspace(lo / 1.05, hi * 1.05, 21), color=AUGMENTED, alpha=0.8)
+            ax.set_xscale("log")
+            ax.xaxis.set_major_formatter(_PlainLog())
+            ax.xaxis.set_minor_formatter(_PlainLog(labelOnlyBase=False, minor_thresholds=(1, 0.6)))
+        ax.axvline(1.0, color="0.3", lw=0.9, ls=":")
+        ax.set_xlabel(f"{label}: with / without the element")
+        ax.set_ylabel("members")
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
     fig.tight_layout()
     return fig
 

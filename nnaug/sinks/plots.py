@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
+
 from nnaug.atomic import save_bytes
 from nnaug.rules import checked, integer
 from nnaug.sinks import FinishedRun, Sink
@@ -15,7 +17,10 @@ __all__ = ["Plots"]
 class Plots(Sink):
     """``plots/response.png`` (y with and without the adaptive element against y_c and y_nom, and the control;
     with saturation also y_m, delta and u_h) and ``plots/error.png`` (the running rms of y - y_nom and of the
-    model error, and the weight norm), of the run or of a batch's best member, written atomically.
+    model error, and the weight norm), of the run or of a batch's best member, written atomically. A batch run
+    with the linear controller alone also gets ``plots/ensemble.png`` (:func:`nnaug.figures.ensemble_figure`):
+    the envelope of y over the members with and without the element, and the histogram of each summary
+    metric's per-member ratio (members that diverged with or without the element left out).
 
     Parameters
     ----------
@@ -45,4 +50,22 @@ class Plots(Sink):
             out.append(run.run_dir / "plots" / f"{name}.png")
             fig = figure(sig, bsig, self.title(run, base), run.adaptive_windows, run.linear_on)
             save_bytes(out[-1], png(fig, self.dpi))
+        if "robustness" in run.result and run.baseline is not None:
+            out.append(run.run_dir / "plots" / "ensemble.png")
+            save_bytes(out[-1], png(self.ensemble(run), self.dpi))
         return out
+
+    def ensemble(self, run: FinishedRun):
+        """The ensemble figure of a batch run with its baseline."""
+        from nnaug.figures import ensemble_figure
+        from nnaug.metrics import lookup
+
+        members = run.result["members"]
+        kept = [m for m in members if "diverged" not in (m["status"], m["baseline_status"])]
+        ratios = {f"{metric} [{phase}]": np.array([lookup(m, ("ratio", phase, metric)) for m in kept])
+                  for phase, metric in run.result["summary"]}
+        left_out = len(members) - len(kept)
+        title = (f"{run.name}: {len(members)} members, with and without the adaptive element"
+                 + (f" ({left_out} diverged: not in the histograms)" if left_out else ""))
+        return ensemble_figure(run.trajectory.signals, run.baseline.signals, ratios, title, run.adaptive_windows,
+                               run.linear_on)

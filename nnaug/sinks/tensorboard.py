@@ -4,7 +4,8 @@ alone, so that TensorBoard overlays the two on the same charts.
 Everything is written from the finished run, each kind of event (signals, weights, images, layout, hparams)
 as one event file written atomically: scalars of every recorded signal, histograms of the adapted
 parameters, the end-of-run figures, a custom-scalars layout and the hparams. A batch of B > 1 members logs
-member ``i`` under ``member_<i>/``, and the layout adds one chart per signal that overlays all members.
+member ``i`` under ``member_<i>/``, and the layout adds one chart per signal that overlays all members; with
+the linear controller alone, its robustness summary is logged as scalars ``robustness/...``.
 
 TensorBoard's writer checksums each record in pure Python (~150 µs for the 12 scalars of one step); here
 the short records are checksummed all at once with numpy, the long ones (the images) by TensorBoard's own
@@ -33,7 +34,7 @@ from nnaug.rules import NONNEGATIVE, POSITIVE, checked
 from nnaug.sinks import FinishedRun, Sink
 
 __all__ = ["TensorBoard", "SCALARS", "CHARTS", "WEIGHTS", "masked_crc32c", "write_events", "histograms", "layout",
-           "hparam_values"]
+           "hparam_values", "robustness_events"]
 
 #: logged scalars, tag -> trajectory key
 SCALARS = {"signals/y": "y", "signals/y_m": "y_m", "signals/y_c": "y_c", "signals/y_nom": "y_nom",
@@ -244,6 +245,21 @@ def hparam_events(keys: Mapping, result: dict) -> list[Event]:
         [Event(wall_time=now, step=0, summary=scalar(k, v)) for k, v in metrics.items()]
 
 
+def robustness_events(robust: dict) -> list[Event]:
+    """The robustness summary of a batch (:mod:`nnaug.run.robustness`) as scalars at step 0, one summary:
+    ``robustness/<phase>/<metric>/<with|without>/<median|p90|worst>`` and ``.../improved`` (SI units), and
+    the counts ``robustness/diverged_with`` and ``robustness/diverged_without``."""
+    from torch.utils.tensorboard.summary import scalar
+
+    values = [scalar(f"robustness/{key}", float(robust[key])) for key in ("diverged_with", "diverged_without")]
+    for phase, metrics in robust["phases"].items():
+        for metric, entry in metrics.items():
+            values += [scalar(f"robustness/{phase}/{metric}/{side}/{stat}", v)
+                       for side in ("with", "without") for stat, v in entry[side].items()]
+            values.append(scalar(f"robustness/{phase}/{metric}/improved", entry["improved"]))
+    return [Event(wall_time=time.time(), step=0, summary=Summary(value=[v for s in values for v in s.value]))]
+
+
 def layout_event(batch: int) -> Event:
     """The custom-scalars layout (:func:`layout`) as an event."""
     from torch.utils.tensorboard.summary import custom_scalars
@@ -280,6 +296,8 @@ class TensorBoard(Sink):
             step = round(traj.t_end / run.dt) if len(traj.signals["t"]) else 0
             out.append(write_events(folder, image_events(images, step), "images"))
         out.append(write_events(folder, hparam_events(run.hparams, run.result), "hparams"))
+        if "robustness" in run.result:
+            out.append(write_events(folder, robustness_events(run.result["robustness"]), "robustness"))
         if run.baseline is not None:
             alone = run.run_dir / "tb_linear_alone"
             out.append(write_events(alone, [layout_event(traj.batch)], "layout"))
