@@ -51,7 +51,8 @@ def test_every_experiment_builds_and_runs_briefly(compose_cfg, experiment):
     assert cfg.name == experiment
     p = prepare(cfg)
     traj, _ = simulate(p, simulator(p), adaptive=cfg.adaptive.enabled)
-    assert traj.status == ["ok"] and traj.signals["y"].shape == (1, 200)
+    n = p.blocks.n_members  # an ensemble experiment is a batch
+    assert traj.status == ["ok"] * n and traj.signals["y"].shape == (n, math.ceil(200 / cfg.sim.record_every))
 
 
 PUBLIC = [
