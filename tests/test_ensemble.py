@@ -128,6 +128,8 @@ def test_the_batch_baseline_is_each_member_alone_and_the_robustness_summary_its_
             assert (got is None) if math.isinf(value) else got == pytest.approx(value, rel=1e-12), (side, stat)
     assert entry["with"]["worst"] is None and entry["improved"] == pytest.approx(np.mean(m_with < m_without)) == 2 / 3
     assert "improved in 67%" in summary_line(result)
+    outside = saved["phases"]["adaptive_rejection"]["rms_y_ynom"]  # [14, 22) s: after the 1 s run, undefined
+    assert outside["improved"] is None and outside["with"]["median"] is None
     assert (tmp_path / "plots" / "ensemble.png").stat().st_size > 10_000
     events = EventAccumulator(str(tmp_path / "tb"))
     events.Reload()

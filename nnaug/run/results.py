@@ -69,7 +69,8 @@ def _spread(result: dict, phase: str, metric: str) -> str:
     stats = ", ".join(f"{name} {M.fmt(M.in_unit(M.lookup(entry, ('with', name)), metric), M.unit(metric))}"
                       f" ({M.fmt(M.in_unit(M.lookup(entry, ('without', name)), metric), M.unit(metric))})"
                       for name in ("median", "p90", "worst"))
-    return f" over members {stats}, improved in {entry['improved']:.0%}"
+    improved = "n/a" if math.isnan(entry["improved"]) else f"{entry['improved']:.0%}"
+    return f" over members {stats}, improved in {improved}"
 
 
 def summary_line(result: dict) -> str:

@@ -10,7 +10,8 @@ For each phase and metric :math:`m` (:func:`nnaug.metrics.run_metrics`) and memb
 with the quantiles :math:`Q_q` taken as numpy's ``method="higher"``: the value of a member, the smallest one
 that at least a fraction :math:`q` of the members do not exceed. A member that diverged (with or without
 the element) counts as :math:`m_b = +\infty` in every phase of that run: it is the worst, it moves the
-quantiles up, and it is never improved (metrics.json writes infinity as null).
+quantiles up, and it is never improved (metrics.json writes infinity as null). A metric undefined for some
+member (NaN: a phase outside the simulated time) makes every entry of that metric NaN (null).
 """
 
 from __future__ import annotations
@@ -54,7 +55,8 @@ def robustness(members: list[dict]) -> dict:
         phases[phase] = {}
         for metric in metrics:
             with_, without = (member_values(members, g, phase, metric) for g in ("phases", "baseline"))
+            defined = not (np.isnan(with_).any() or np.isnan(without).any())
             phases[phase][metric] = {"with": distribution(with_), "without": distribution(without),
-                                     "improved": float(np.mean(with_ < without))}
+                                     "improved": float(np.mean(with_ < without)) if defined else math.nan}
     return {"n_members": len(members), "diverged_with": sum(m["status"] == "diverged" for m in members),
             "diverged_without": sum(m["baseline_status"] == "diverged" for m in members), "phases": phases}
