@@ -199,6 +199,8 @@ def ensemble_figure(sig: dict[str, np.ndarray], baseline: dict[str, np.ndarray],
             ax.set_xscale("log")
             ax.xaxis.set_major_formatter(_PlainLog())
             ax.xaxis.set_minor_formatter(_PlainLog(labelOnlyBase=False, minor_thresholds=(1, 0.6)))
+        else:
+            ax.text(0.5, 0.5, "no member with a finite ratio", transform=ax.transAxes, ha="center", color="0.3")
         ax.axvline(1.0, color="0.3", lw=0.9, ls=":")
         ax.set_xlabel(f"{label}: with / without the element")
         ax.set_ylabel("members")
