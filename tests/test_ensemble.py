@@ -78,6 +78,12 @@ def test_draws_are_seeded_bit_for_bit_and_each_key_has_its_own_stream():
     assert abs(np.mean(normal) - 1) < 0.01 and abs(np.std(normal) - 0.1) < 0.005
 
 
+def test_a_drawn_value_its_key_refuses_is_refused_with_the_draw():
+    with pytest.raises(ConfigError, match=r"^batch.values.plant.K=-0.0323\d*: must be a finite number > 0 "
+                                          r"\(value 0 of 'normal\(0.1, 1, 50\)'\)$"):
+        _drawn("+batch.values={plant.K: 'normal(0.1, 1, 50)'}")
+
+
 @pytest.mark.parametrize("spec, why", [
     ("uniform(1, 1, 3)", "uniform(a, b, n) needs a < b"), ("normal(0, -1, 3)", "normal(mean, std, n) needs std > 0"),
     ("uniform(0, 1, 0)", "uniform takes (a, b, n) with n an integer in [1, 1e+06]"),

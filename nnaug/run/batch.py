@@ -130,8 +130,8 @@ def expand(c: Mapping) -> tuple[int, dict[str, list]]:
     ``batch.mode`` of the resolved configuration ``c``; every value checked by its key's rule.
 
     A key that is not per-member in this configuration, a malformed spec, zipped lists of different
-    lengths, a batch of more than :data:`MAX_MEMBERS` members and a value its key's rule refuses are
-    refused in one line (:class:`~nnaug.rules.ConfigError`).
+    lengths, a batch of more than :data:`MAX_MEMBERS` members and a value its key's rule refuses (with its
+    index and the key's spec, a list or ``normal(...)``) are refused in one line (:class:`~nnaug.rules.ConfigError`).
     """
     spec = _flatten(c["batch"]["values"])
     allowed = per_member_keys(c)
@@ -146,7 +146,7 @@ def expand(c: Mapping) -> tuple[int, dict[str, list]]:
             try:
                 allowed[key].check(key, value)
             except ConfigError as err:
-                raise ConfigError(f"batch.values.{err} (value {b} of {show(values)})") from None
+                raise ConfigError(f"batch.values.{err} (value {b} of {show(spec[key])})") from None
     if not lists:
         return 1, {}
     if c["batch"]["mode"] == "zip":
