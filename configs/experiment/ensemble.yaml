@@ -8,7 +8,7 @@ defaults:
   - _self_
 name: ensemble
 sim:
-  record_every: 10     # 100 Hz recording: 2 x 256 members x 4500 samples (221 MB written, 0.77 GB peak memory)
+  record_every: 10     # 100 Hz recording: 2 x 256 members x 4500 samples (221 MB written, 0.76 GB peak memory)
 batch:
   mode: zip            # a Monte-Carlo ensemble: member b has the b-th draw of every key
   values:
