@@ -84,6 +84,11 @@ def _check(program: str, args: list[str], env: dict, tmp: Path) -> subprocess.Co
         return subprocess.CompletedProcess(args, int(bool(missing)), "", f"unknown flags {missing}")
     if program == "python" and args[:2] == ["-m", "nnaug.run.sweep"]:
         return subprocess.run([sys.executable, "-m", "nnaug.run.sweep", "--help"], capture_output=True, text=True)
+    if program == "python" and args and args[0].startswith("benchmarks/"):  # the script exists, with these flags
+        r = subprocess.run([sys.executable, args[0], "--help"], capture_output=True, text=True, cwd=ROOT, timeout=120)
+        missing = [w for w in args if w.startswith("--") and w.split("=")[0] not in r.stdout]
+        return subprocess.CompletedProcess(args, r.returncode or int(bool(missing)), r.stdout,
+                                           r.stderr + f"unknown flags {missing}")
     return None
 
 
