@@ -91,6 +91,18 @@ class GaussianRBF(Approximator):
         self.register_buffer("b", b if self.batched else b[0])  # (1, n_basis): no broadcast at B = 1
         self.register_buffer("A2", A2 if self.batched else A2[0])
 
+    def basis_at(self, eta: torch.Tensor, width: torch.Tensor) -> torch.Tensor:
+        r"""The basis :math:`\phi_k = \exp(-\|\eta-\eta_{c_k}\|^2 / 2\sigma)` (B, n_basis) for the width
+        :math:`\sigma` given as a 0-d tensor, the same for every member, differentiable in it (while tuning it:
+        :mod:`nnaug.tune`); the centres are the network's."""
+        c = self.centers
+        if self.batched:
+            cross = torch.bmm(c, eta.unsqueeze(2)).squeeze(2)
+        else:
+            cross = eta @ c.t()
+        d2 = (eta * eta).sum(1, keepdim=True) - 2.0 * cross + (c * c).sum(-1)
+        return torch.exp(-d2 / (2.0 * width))
+
     @classmethod
     def stack(cls, members: list["GaussianRBF"]) -> "GaussianRBF":
         """One network acting as ``members`` (each with its own centres and width), in order."""

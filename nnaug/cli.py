@@ -1,5 +1,6 @@
-"""The console scripts: ``nnaug`` (a run of an experiment, or a sweep with ``-m``) and ``nnaug-check`` (the
-validation and design checks of the same configuration alone).
+"""The console scripts: ``nnaug`` (a run of an experiment, or a sweep with ``-m``), ``nnaug-check`` (the
+validation and design checks of the same configuration alone) and ``nnaug-tune`` (gradient-based tuning of its
+continuous parameters, :mod:`nnaug.tune`; configs/tune.yaml).
 
 Each job keeps its status in its run directory (:mod:`nnaug.run.status`); the command exits with the worst
 of its jobs', read back from there (a sweep's from its ``summary.csv``). A refusal, by nnaug or by Hydra,
@@ -26,7 +27,7 @@ from nnaug.run.config import config_dir, register_resolvers, resolve
 from nnaug.run.results import summary_line
 from nnaug.run.sweep import summary_rows
 
-__all__ = ["main", "check"]
+__all__ = ["main", "check", "tune"]
 
 
 def _choices_and_keys(cfg: DictConfig) -> dict:
@@ -77,6 +78,26 @@ def check_job(cfg: DictConfig) -> None:
         _say("nnaug-check", f"{record.status}: {record.reason}")
 
 
+def tune_job(cfg: DictConfig) -> float | None:
+    """One job of ``nnaug-tune``: the tuning of ``cfg`` into its run directory (:func:`nnaug.tune.app.run`).
+    Returns the tuned cost on the true loop (what a sweeper, e.g. Optuna's, minimises), None if refused."""
+    from nnaug.tune import app
+
+    hc = HydraConfig.get()
+    record = status.RunRecord(Path(hc.runtime.output_dir), OmegaConf.select(cfg, "name", default=None),
+                              f"{hc.job.name}.log")
+    result = None
+    with record:
+        result = app.run(cfg, record)
+    if result is not None and record.status == result["status"]:
+        print(f"{app.summary(result)} -> {record.run_dir}")
+    else:
+        _say("nnaug-tune", f"{record.status}: {record.reason} -> {record.run_dir}")
+    if record.stop():
+        raise KeyboardInterrupt
+    return result["true_loop"]["tuned"]["J"] if result is not None else None
+
+
 class Job:
     """A command's task function: runs ``fn`` on each job's configuration and keeps the run directories of the
     jobs run in this process (a launcher's workers run copies of it)."""
@@ -84,9 +105,9 @@ class Job:
     def __init__(self, fn):
         self.fn, self.__name__, self.run_dirs = fn, fn.__name__, []
 
-    def __call__(self, cfg: DictConfig) -> None:
+    def __call__(self, cfg: DictConfig):
         self.run_dirs.append(Path(HydraConfig.get().runtime.output_dir))
-        self.fn(cfg)
+        return self.fn(cfg)
 
     def statuses(self) -> list[str]:
         """The statuses of the jobs of the command that just ran, from their run directories: those run here,
@@ -98,12 +119,12 @@ class Job:
         return []
 
 
-def _nearest_key(key: str) -> str:
+def _nearest_key(key: str, config_name: str = "config") -> str:
     """``; did you mean <key>?`` for an unknown key of the command line, from the default configuration."""
     from hydra import compose, initialize_config_dir
 
     with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
-        flat = _flat(OmegaConf.to_container(compose("config"), resolve=False))
+        flat = _flat(OmegaConf.to_container(compose(config_name), resolve=False))
     close = difflib.get_close_matches(key, flat, n=1, cutoff=0.5)
     return f"; did you mean {close[0]}?" if close else ""
 
@@ -115,7 +136,7 @@ def _flat(d: dict, prefix: str = "") -> list[str]:
     return out
 
 
-def hydra_error(err: BaseException) -> tuple[str, int]:
+def hydra_error(err: BaseException, config_name: str = "config") -> tuple[str, int]:
     """One line and the exit status for an error raised by Hydra or before a job: 4 for a file that cannot be
     written (a read-only or full disk, a run directory under a file), else 1."""
     cause = err
@@ -126,7 +147,7 @@ def hydra_error(err: BaseException) -> tuple[str, int]:
     text = str(err).split("Config search path:")[0]
     key = getattr(err.__cause__, "full_key", None)
     if key and "not in struct" in str(err.__cause__):
-        return f"{key}: unknown key{_nearest_key(key)} (Hydra: {text.splitlines()[0]})", 1
+        return f"{key}: unknown key{_nearest_key(key, config_name)} (Hydra: {text.splitlines()[0]})", 1
     out: list[str] = []
     for line in text.splitlines():
         if line.startswith(("\t", "    ")) and out and out[-1].endswith((":", ",")):  # an item of a list
@@ -138,18 +159,18 @@ def hydra_error(err: BaseException) -> tuple[str, int]:
     return "; ".join(out), 1
 
 
-def _command(fn, program: str) -> None:
-    """Run ``fn`` as the job of Hydra's command line (argv: overrides), then exit with the worst status of
-    its jobs."""
+def _command(fn, program: str, config_name: str = "config") -> None:
+    """Run ``fn`` as the job of Hydra's command line (argv: overrides) on the configuration ``config_name``,
+    then exit with the worst status of its jobs."""
     register_resolvers()
     job = Job(fn)
     with _full_errors():
         try:
-            hydra.main(version_base="1.3", config_path=config_dir(), config_name="config")(job)()
+            hydra.main(version_base="1.3", config_path=config_dir(), config_name=config_name)(job)()
         except KeyboardInterrupt:
             sys.exit(status.EXIT_STATUS["interrupted"])
         except Exception as err:  # noqa: BLE001  Hydra's refusals and environment errors: one line
-            message, code = hydra_error(err)
+            message, code = hydra_error(err, config_name)
             _say(program, message)
             sys.exit(code)
     sys.exit(max((status.exit_status(s) for s in job.statuses()), default=0))
@@ -177,6 +198,11 @@ def main() -> None:
 def check() -> None:
     """``nnaug-check [overrides]``: validate the configuration and run the design checks only."""
     _command(check_job, "nnaug-check")
+
+
+def tune() -> None:
+    """``nnaug-tune [overrides]``: tune the configuration's continuous parameters (docs/tuning.md)."""
+    _command(tune_job, "nnaug-tune", "tune")
 
 
 if __name__ == "__main__":

@@ -15,7 +15,8 @@ import torch
 from nnaug.interfaces import UpdateLaw, gain_column
 from nnaug.rules import NONNEGATIVE, PER_MEMBER, POSITIVE, checked, choice, optional
 
-__all__ = ["UpdateLaw", "SigmaModification", "EModification", "Projection", "INTEGRATORS", "GAIN"]
+__all__ = ["UpdateLaw", "SigmaModification", "sigma_mod_coefficients", "EModification", "Projection", "INTEGRATORS",
+           "GAIN"]
 
 INTEGRATORS = ("exact", "euler")
 #: an adaptation gain or leakage: one value, which may differ between batch members
@@ -35,6 +36,23 @@ def stack_gains(members: list[UpdateLaw], names: tuple[str, ...]) -> UpdateLaw:
     for name in names:
         out.register_buffer(name, torch.cat([getattr(m, name) for m in members]))
     return out
+
+
+def sigma_mod_coefficients(gamma: torch.Tensor, sigma: torch.Tensor, dt: float, euler: bool = False
+                           ) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""``(a, c)`` of σ-modification sampled over ``dt``, :math:`\theta^+ = a\theta - c\,\tilde y_{ad}\rho_f`:
+
+    .. math::
+        a = e^{-\Gamma\sigma dt}, \quad c = \frac{1-a}{\sigma} \;(\Gamma dt \text{ at } \sigma = 0)
+        \qquad\text{or (Euler)}\qquad a = 1 - \Gamma\sigma dt, \quad c = \Gamma dt
+
+    for gains ``gamma``, ``sigma`` (tensors that broadcast, e.g. (B or 1, 1)); differentiable in both.
+    """
+    rate = gamma * sigma * dt
+    if euler:
+        return 1.0 - rate, (gamma * dt).expand_as(rate)
+    c = torch.where(sigma > 0, -torch.expm1(-rate) / sigma.clamp_min(1e-300), gamma * dt)
+    return torch.exp(-rate), c
 
 
 class SigmaModification(UpdateLaw):
@@ -89,12 +107,7 @@ class SigmaModification(UpdateLaw):
 
     def coefficients(self, dt: float, i: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
         """``(a, c)`` of the sampled law for parameter ``i``, each (B or 1, 1)."""
-        gamma = self.gains(i)
-        rate = gamma * self.sigma * dt
-        if self.integrator == "euler":
-            return 1.0 - rate, (gamma * dt).expand_as(rate)
-        c = torch.where(self.sigma > 0, -torch.expm1(-rate) / self.sigma.clamp_min(1e-300), gamma * dt)
-        return torch.exp(-rate), c
+        return sigma_mod_coefficients(self.gains(i), self.sigma, dt, self.integrator == "euler")
 
     def prepare(self, dt: float, batch: int) -> None:
         super().prepare(dt, batch)

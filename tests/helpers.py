@@ -254,7 +254,8 @@ def rebuild_adaptive_path(sig, eta, on, forward, law, params0, spr_T=(1.0, 1.0),
 
 
 #: console scripts and the function each runs (pyproject.toml)
-SCRIPTS = {"nnaug": "nnaug.cli:main", "nnaug-check": "nnaug.cli:check", "nnaug-reproduce": "nnaug.reproduce:main"}
+SCRIPTS = {"nnaug": "nnaug.cli:main", "nnaug-check": "nnaug.cli:check", "nnaug-reproduce": "nnaug.reproduce:main",
+           "nnaug-tune": "nnaug.cli:tune"}
 
 
 def console_script(name: str = "nnaug") -> list[str]:

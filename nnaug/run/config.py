@@ -89,15 +89,16 @@ def member_groups(cfg: DictConfig, columns: dict[str, list], groups: list[str]) 
 
 
 def default_options() -> tuple[dict, dict[str, dict[str, dict]]]:
-    """The resolved default configuration, and for each block group and sink, each option's resolved node
-    (the group options under ``configs/<group>/``; the sinks of the default configuration)."""
+    """The resolved default configuration (with ``nnaug-tune``'s section ``tune``), and for each block group and
+    sink, each option's resolved node (the group options under ``configs/<group>/``; the sinks of the default
+    configuration)."""
     from hydra import compose, initialize_config_dir
 
     register_resolvers()
     root = Path(config_dir())
     options: dict[str, dict[str, dict]] = {}
     with initialize_config_dir(config_dir=str(root), version_base="1.3"):
-        defaults = resolve(compose("config"))
+        defaults = {**resolve(compose("config")), "tune": resolve(compose("tune"))["tune"]}
         for group in GROUPS:
             for path in sorted((root / group).glob("*.yaml")):
                 options.setdefault(group, {})[path.stem] = resolve(compose("config", [f"{group}={path.stem}"]))[group]

@@ -5,6 +5,9 @@
 rules of their ``Annotated`` hints. :func:`check_config` refuses an unknown key, with or without ``+``,
 in one line that names it and the nearest valid key, and a value its rule does not allow.
 
+:data:`TUNE_KEYS` are the keys of ``nnaug-tune``'s own section ``tune`` (:mod:`nnaug.tune`), refused by
+:func:`check_keys` in the same way; ``nnaug`` refuses a ``tune`` section.
+
 ``python -m nnaug.run.schema`` prints the table of keys of ``docs/configuration.md``.
 """
 
@@ -23,6 +26,7 @@ from hydra.utils import get_object
 
 from nnaug.rules import (
     BOOLEAN,
+    NONNEGATIVE,
     POSITIVE,
     SEED,
     STRING,
@@ -33,6 +37,7 @@ from nnaug.rules import (
     integer,
     is_list,
     list_of,
+    number,
     optional,
     parameters,
     refuse,
@@ -40,8 +45,8 @@ from nnaug.rules import (
 )
 from nnaug.sim.engines import ENGINES
 
-__all__ = ["Key", "KEYS", "GROUPS", "INJECTED", "MAX_SAMPLES", "check_config", "target_params", "walk_targets",
-           "per_member_keys", "table"]
+__all__ = ["Key", "KEYS", "TUNE_KEYS", "TUNABLE", "GROUPS", "INJECTED", "MAX_SAMPLES", "check_config", "check_keys",
+           "target_params", "walk_targets", "per_member_keys", "table"]
 
 #: most samples of one run, all members together (each is held in memory: ~0.3 kB a sample)
 MAX_SAMPLES = 10**7
@@ -118,6 +123,28 @@ KEYS: dict[str, Key] = {
     "sinks": Key(MAPPING, "the outputs of a run, each a _target_ (docs/extending.md); ~sinks.<name> drops one"),
 }
 
+#: the parameters ``nnaug-tune`` can tune (differentiable in the rollout, :mod:`nnaug.tune.rollout`)
+TUNABLE = ("update_law.gamma", "update_law.sigma", "approximator.width")
+TUNED = Rule(f"must be a non-empty list of distinct keys among {', '.join(TUNABLE)}",
+             lambda x: is_list(x) and 0 < len(x) == len(set(x)) and all(k in TUNABLE for k in x))
+WINDOW = Rule("must be a list [t0, t1] of seconds with 0 <= t0 < t1",
+              lambda x: is_list(x) and len(x) == 2 and all(number(0.0).test(t) for t in x) and x[0] < x[1])
+
+#: the keys of ``nnaug-tune``'s section ``tune`` (configs/tune.yaml, docs/tuning.md)
+TUNE_KEYS: dict[str, Key] = {
+    "tune.params": Key(TUNED, "the parameters tuned, each in log space (it stays > 0)"),
+    "tune.iterations": Key(integer(0, 100_000), "Adam steps; 0: the configuration's cost alone (a sweep's trial)"),
+    "tune.lr": Key(POSITIVE, "Adam's step size on the log of each parameter"),
+    "tune.window": Key(WINDOW, "[t0, t1] (s): the cost is over this window, simulated up to t1 <= sim.t_final"),
+    "tune.risk": Key(choice("mean", "cvar"), "over the ensemble's members: the mean of their rms(y - y_nom), or "
+                     "the mean of the worst fraction tune.alpha (CVaR)"),
+    "tune.alpha": Key(number(0.0, strict=True, high=1.0), "the fraction of worst members of tune.risk=cvar"),
+    "tune.w_penalty": Key(NONNEGATIVE, "weight of the penalty on the mean |W|^2 over the window"),
+    "tune.smoothing": Key(POSITIVE, "width of the smoothed friction and saturation while tuning, relative to "
+                          "the stiction level and the actuator limit (the evaluation uses the true laws)"),
+    "tune.plots": Key(BOOLEAN, "the figures (nominal against tuned, cost per iteration); false: none"),
+}
+
 
 def _nearest(key: str, valid: list[str]) -> str:
     close = difflib.get_close_matches(key, valid, n=1, cutoff=0.5)
@@ -182,29 +209,30 @@ def check_target(path: str, node: Mapping, injected: tuple[str, ...] = ()) -> No
             raise ConfigError(f"{path}.{key}: missing; {name} needs it")
 
 
-def _check_app(c: Mapping) -> None:
-    """The run's own keys: each known and allowed by its rule, the required ones present."""
-    groups = {key.split(".")[0] for key in KEYS} | set(GROUPS)
-    for top, value in c.items():
-        if top not in groups:
-            raise _unknown(top, sorted(groups | set(KEYS)), "a key of the run or a block group")
-    for key, spec in KEYS.items():
+def check_keys(c: Mapping, keys: Mapping[str, Key], groups: tuple[str, ...] = ()) -> None:
+    """The keys ``keys`` (``head.tail`` or top-level) in ``c``: each known and allowed by its rule, the required
+    ones present; a top-level entry is one of their heads or of ``groups``."""
+    heads = {key.split(".")[0] for key in keys} | set(groups)
+    for top in c:
+        if top not in heads:
+            raise _unknown(top, sorted(heads | set(keys)), "a key of the run or a block group")
+    for key, spec in keys.items():
         head, _, tail = key.partition(".")
         node = c.get(head) if tail else c
         if not isinstance(node, Mapping) or (tail or head) not in node:
             raise ConfigError(f"{key}: missing; it {spec.rule.allowed}")
         spec.rule.check(key, node[tail or head])
-    for head in {key.split(".")[0] for key in KEYS if "." in key}:
-        valid = [key for key in KEYS if key.startswith(head + ".")]
+    for head in {key.split(".")[0] for key in keys if "." in key}:
+        valid = [key for key in keys if key.startswith(head + ".")]
         for sub in c[head]:
-            if f"{head}.{sub}" not in KEYS:
+            if f"{head}.{sub}" not in keys:
                 raise _unknown(f"{head}.{sub}", valid, f"the keys of {head}: {', '.join(valid)}")
 
 
 def check_config(c: Mapping) -> None:
     """Refuse (:class:`ConfigError`, one line) an unknown key or a value its rule does not allow, in the
     resolved configuration ``c``: the run's keys, every block group and every sink."""
-    _check_app(c)
+    check_keys(c, KEYS, GROUPS)
     nodes = [(group, c.get(group)) for group in GROUPS] + [(f"sinks.{k}", v) for k, v in c["sinks"].items()]
     for path, node in nodes:
         if not _is_target(node):
@@ -252,10 +280,11 @@ def _cell(x) -> str:
 
 
 def table(defaults: Mapping, options: Mapping[str, Mapping]) -> str:
-    """The markdown table of every key: the run's (:data:`KEYS`, defaults from the resolved ``defaults``)
-    and those of each block group option (``options[group][option]``: its resolved YAML)."""
+    """The markdown table of every key: the run's and ``nnaug-tune``'s (:data:`KEYS`, :data:`TUNE_KEYS`, defaults
+    from the resolved ``defaults``) and those of each block group option (``options[group][option]``: its
+    resolved YAML)."""
     lines = ["| key | default | per member | meaning |", "|---|---|---|---|"]
-    for key, spec in KEYS.items():
+    for key, spec in {**KEYS, **TUNE_KEYS}.items():
         head, _, tail = key.partition(".")
         value = defaults.get(head, {}).get(tail) if tail else defaults.get(head)
         shown = "(see below)" if key == "sinks" else f"`{_cell(value)}`"

@@ -1,0 +1,51 @@
+"""The figures of a tuning run: the true loop with the nominal and the tuned parameters over the ensemble, and
+the cost per iteration. matplotlib's object-oriented API, as :mod:`nnaug.figures`."""
+
+from __future__ import annotations
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from nnaug.figures import AUGMENTED, BASELINE
+
+__all__ = ["before_after_figure", "cost_figure"]
+
+
+def before_after_figure(nominal: dict[str, np.ndarray], tuned: dict[str, np.ndarray], window: tuple[float, float],
+                        title: str, costs: tuple[float, float], shown_from: float) -> Figure:
+    """:math:`y - y_{nom}` (deg) of each member on the true loop, with the nominal (dashed) and the tuned (solid)
+    parameters, from ``shown_from`` to the window's end, the window shaded; ``nominal``, ``tuned`` hold (B, T)
+    signals (``t`` (T,)); ``costs`` are the two costs on the true loop."""
+    t = nominal["t"]
+    y0, y1 = (np.atleast_2d(np.degrees(s["y"] - s["y_nom"])) for s in (nominal, tuned))
+    B = y0.shape[0]
+    fig = Figure(figsize=(9, 1.2 + 1.6 * B))
+    axes = np.atleast_1d(fig.subplots(B, 1, sharex=True, squeeze=False)[:, 0])
+    keep = t >= shown_from
+    for b, ax in enumerate(axes):
+        ax.axvspan(*window, color=AUGMENTED, alpha=0.07, lw=0)
+        ax.plot(t[keep], y0[b, keep], color=BASELINE, lw=0.9, ls="--", label="nominal parameters")
+        ax.plot(t[keep], y1[b, keep], color=AUGMENTED, lw=1.1, label="tuned parameters")
+        ax.set_ylabel(f"member {b}\n$y - y_{{nom}}$ (deg)", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8, ncol=2)
+    axes[-1].set_xlabel("time (s); shaded: the tuning window")
+    fig.suptitle(f"{title}: true loop, J = {costs[0]:.4g} (nominal) -> {costs[1]:.4g} (tuned)")
+    fig.tight_layout()
+    return fig
+
+
+def cost_figure(J: list[float], true_costs: tuple[float, float], title: str) -> Figure:
+    """The smoothed loop's cost :math:`J` of each iterate, and the true loop's at the nominal and tuned values."""
+    fig = Figure(figsize=(7, 4))
+    ax = fig.subplots()
+    ax.plot(np.arange(len(J)), J, "o-", color=AUGMENTED, ms=3, label="J, smoothed loop (what is descended)")
+    ax.axhline(true_costs[0], color=BASELINE, ls="--", lw=0.9, label="J, true loop, nominal")
+    ax.axhline(true_costs[1], color="0.2", ls=":", lw=0.9, label="J, true loop, tuned")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("cost J")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    return fig

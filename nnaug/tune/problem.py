@@ -1,0 +1,144 @@
+r"""A tuning problem: a configuration with its section ``tune``, validated, and its cost as a function of the
+tuned parameters, differentiable (the smoothed loop, :mod:`nnaug.tune.rollout`) and on the true loop.
+
+The tuned parameters enter the loop only through the adaptive element, which is off before its first
+switch-on :math:`k_{on}`: the loop up to :math:`k_s = \min(k_{on}, k_0)` (:math:`k_0` the window's first
+sample) does not depend on them. It is simulated once, without a graph, and every evaluation of the cost
+starts from its state at :math:`k_s`; the gradient through samples :math:`k_s .. k_1 - 1` is then exact, and
+its memory is that of the window alone.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from nnaug.rules import ConfigError, refuse, show
+from nnaug.run import pipeline
+from nnaug.run.config import resolve
+from nnaug.run.schema import TUNE_KEYS, check_keys
+from nnaug.sim.driver import Schedule
+from nnaug.tune.cost import objective
+from nnaug.tune.rollout import Rollout
+
+__all__ = ["Problem", "Cost", "with_values"]
+
+
+@dataclass
+class Cost:
+    """The cost :math:`J` of a set of values, the members' :math:`e_b` and the mean :math:`\\|\\hat W\\|^2`."""
+
+    J: torch.Tensor
+    errors: torch.Tensor
+    w_sq: float
+
+
+def with_values(cfg: DictConfig, values: dict[str, float], **more) -> DictConfig:
+    """A copy of ``cfg`` with ``values`` (configuration key -> value) and ``more`` (``sim__t_final=...``) set."""
+    out = copy.deepcopy(cfg)
+    OmegaConf.set_readonly(out, False)
+    for key, value in {**values, **{k.replace("__", "."): v for k, v in more.items()}}.items():
+        OmegaConf.update(out, key, float(value), merge=False)
+    return out
+
+
+def _without_tune(cfg: DictConfig) -> DictConfig:
+    out = copy.deepcopy(cfg)
+    OmegaConf.set_readonly(out, False)
+    OmegaConf.set_struct(out, False)
+    out.pop("tune")
+    OmegaConf.set_struct(out, True)
+    return out
+
+
+class Problem:
+    """The tuning problem of the composed ``cfg`` (``nnaug-tune``'s configuration, configs/tune.yaml).
+
+    Refuses in one line (:class:`~nnaug.rules.ConfigError`) a bad ``tune`` key or value, a window past
+    ``sim.t_final`` or before which the adaptive element is never on, a tuned key that ``batch.values``
+    also sets, and a loop the rollout cannot differentiate; the rest of the configuration is validated and its
+    design checks enforced as for ``nnaug`` (:func:`nnaug.run.pipeline.prepare`).
+    """
+
+    def __init__(self, cfg: DictConfig):
+        if "tune" not in cfg:
+            raise ConfigError("tune: missing; nnaug-tune's configuration is configs/tune.yaml (--config-name tune)")
+        self.spec = resolve(cfg.tune)
+        check_keys({"tune": self.spec}, TUNE_KEYS)
+        self.cfg = _without_tune(cfg)
+        self.prepared = pipeline.prepare(self.cfg)
+        c, dt = self.prepared.c, self.prepared.dt
+        t0, t1 = self.spec["window"]
+        if t1 > c["sim"]["t_final"] + dt / 2:
+            raise refuse("tune.window", self.spec["window"], f"must end by sim.t_final={show(c['sim']['t_final'])}")
+        for key in self.spec["params"]:
+            if key in self.prepared.columns:
+                raise ConfigError(f"tune.params: {key} is tuned, and batch.values sets it per member; one or the other")
+        self.params: list[str] = list(self.spec["params"])
+        self.nominal = {key: float(OmegaConf.select(self.cfg, key)) for key in self.params}
+        self.dt, self.batch, self.t1 = dt, self.prepared.blocks.n_members, float(t1)
+        self.k0, self.k1 = round(t0 / dt), round(t1 / dt)
+        with pipeline.torch_threads(c, self.batch):
+            self.sim = pipeline.simulator(self.prepared)
+            schedule = Schedule.of(self.prepared.blocks.scenario, dt, self.t1)
+            on = torch.nonzero(schedule.adaptive_on[:self.k1]).flatten()
+            if not len(on):
+                raise refuse("tune.window", self.spec["window"], "the adaptive element must be on before its end "
+                             "(the cost does not depend on the tuned parameters otherwise)")
+            self.rollout = Rollout(self.sim, schedule, self.batch, self.spec["smoothing"])
+            self.k_start = min(int(on[0]), self.k0)
+            with torch.no_grad():
+                self.start, _ = self.rollout.run(self.rollout.initial(), self.k_start, {})
+
+    @property
+    def member_seconds_prefix(self) -> float:
+        """Member-seconds simulated once, before the window's differentiable part."""
+        return self.batch * self.k_start * self.dt
+
+    @property
+    def member_seconds_gradient(self) -> float:
+        """Member-seconds of one cost and gradient: the differentiable part, forward and backward counted twice."""
+        return 2.0 * self.batch * (self.k1 - self.k_start) * self.dt
+
+    def cost(self, values: dict[str, torch.Tensor]) -> Cost:
+        """:math:`J` (:func:`nnaug.tune.cost.objective`) of the smoothed loop for ``values`` (key -> 0-d tensor,
+        which may carry autograd), from the cached state at :math:`k_s`."""
+        _, rec = self.rollout.run(self.start, self.k1, values, record_from=self.k0)
+        J, errors = objective(rec.y, rec.y_nom, rec.w_sq, self.spec["risk"], self.spec["alpha"],
+                              self.spec["w_penalty"])
+        return Cost(J, errors.detach(), float(rec.w_sq.detach().mean()))
+
+    def admissible(self, values: dict[str, float]) -> str | None:
+        """None when the configuration with ``values`` is valid and passes every hard design check (SPR, Hurwitz:
+        :func:`nnaug.run.pipeline.design`), and its sampled update law is stable; else why not, in one line."""
+        try:
+            p = pipeline.prepare(with_values(self.cfg, values))
+        except ConfigError as err:
+            return str(err)
+        failed = [check for check in pipeline.design(p) if check.failed]
+        if failed:
+            return f"design check failed: {failed[0].name}: {failed[0].detail}"
+        law = p.c["update_law"]
+        if law.get("integrator") == "euler" and law["gamma"] * law["sigma"] * self.dt >= 2.0:
+            return f"update_law: gamma sigma dt = {law['gamma'] * law['sigma'] * self.dt:.3g} >= 2 (euler unstable)"
+        return None
+
+    def evaluate(self, values: dict[str, float]):
+        """The configuration with ``values`` run by nnaug's own loop up to the window's end, with the true friction
+        and saturation laws: its :class:`~nnaug.sim.trajectory.Trajectory` and :class:`Cost` over the window."""
+        p = pipeline.prepare(with_values(self.cfg, values, sim__t_final=self.t1))
+        with pipeline.torch_threads(p.c, self.batch):
+            traj, _ = pipeline.simulate(p, pipeline.simulator(p), True, desc=f"{p.c['name']} (true loop)")
+        sig = traj.signals
+        k = torch.as_tensor(sig["t"]) / self.dt
+        window = (k > self.k0 - 0.5) & (k < self.k1 - 0.5)
+
+        def part(name):
+            return torch.as_tensor(sig[name]).reshape(self.batch, -1)[:, window]
+
+        J, errors = objective(part("y"), part("y_nom"), part("w_norm") ** 2, self.spec["risk"], self.spec["alpha"],
+                              self.spec["w_penalty"])
+        return traj, Cost(J, errors, float((part("w_norm") ** 2).mean()))
