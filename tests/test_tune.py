@@ -1,0 +1,145 @@
+"""nnaug-tune: the differentiable rollout is the loop, its gradient is the cost's, the tuned configuration is
+what nnaug runs on the true plant, and bad tune keys are refused in one line. Short runs: 1 s, 2 members."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from nnaug.plant import CoulombStiction
+from nnaug.rules import ConfigError
+from nnaug.run import pipeline
+from nnaug.run.status import RunRecord
+from nnaug.sim.driver import Schedule
+from nnaug.tune import app
+from nnaug.tune.cost import objective, risk
+from nnaug.tune.problem import Problem
+from nnaug.tune.rollout import Rollout
+from nnaug.tune.surrogate import smooth_clamp, smooth_friction
+
+from helpers import console_script, hydra_compose
+
+#: a short scenario: the lead controller on from 0, the element from 0.2 s, the cost over [0.5, 1) s, two plants,
+#: an actuator limit that saturates most of the time, and friction (the plant's default stiction)
+SHORT = ["sim.t_final=1.0", "scenario.linear_on=0.0", "scenario.adaptive_windows=[[0.2,1.0]]",
+         "tune.window=[0.5,1.0]", "batch.values={plant.K:[2.5,2.8]}", "actuator.limit=0.05", "sim.engine=eager",
+         "tune.plots=false"]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """One torch thread, as nnaug-tune runs a small batch (``sim.threads: null``)."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+def problem(*more: str) -> Problem:
+    with hydra_compose([*SHORT, *more], config_name="tune") as cfg:
+        return Problem(cfg)
+
+
+@pytest.fixture(scope="module")
+def short() -> Problem:
+    return problem()
+
+
+def test_the_rollout_with_the_true_laws_is_the_loop(short):
+    p = short.prepared
+    schedule = Schedule.of(p.blocks.scenario, p.dt, 1.0)
+    rollout = Rollout(short.sim, schedule, short.batch, smoothing=None)
+    with torch.no_grad():
+        _, rec = rollout.run(rollout.initial(), len(schedule.t), {}, record_from=0)
+    traj, _ = pipeline.simulate(p, short.sim, True)
+    np.testing.assert_allclose(rec.y.numpy(), traj.signals["y"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rec.w_sq.sqrt().numpy(), traj.signals["w_norm"], rtol=0, atol=1e-12)
+
+
+def test_the_gradient_is_the_cost_s_central_differences(short):
+    """d J / d log p of the smoothed loop (friction and saturation both active) by autograd, against central
+    differences in float64."""
+    keys = short.params
+    theta = torch.tensor([math.log(short.nominal[k]) for k in keys], dtype=torch.float64, requires_grad=True)
+
+    def J(th):
+        p = th.exp()
+        return short.cost({k: p[j] for j, k in enumerate(keys)}).J
+
+    J(theta).backward()
+    h, fd = 1e-5, []
+    with torch.no_grad():
+        for i in range(len(keys)):
+            e = torch.zeros_like(theta)
+            e[i] = h
+            fd.append((J(theta + e) - J(theta - e)) / (2 * h))
+    fd = torch.stack(fd)
+    assert (theta.grad.abs() > 1e-6).all()
+    assert ((theta.grad - fd).abs() / fd.abs()).max() <= 1e-4
+
+
+def test_the_tuned_configuration_is_what_nnaug_runs_on_the_true_plant(tmp_path):
+    """tuned.yaml, composed as ``nnaug --config-dir <run dir> --config-name tuned`` composes it, holds the tuned
+    values, builds the true friction law (not the smoothed one), and nnaug's run of it gives the cost that
+    nnaug-tune reported for the tuned values on the true loop."""
+    with hydra_compose([*SHORT, "tune.iterations=1"], config_name="tune") as cfg:
+        with RunRecord(tmp_path / "tune", "fig7") as record:
+            result = app.run(cfg, record)
+    assert result["status"] == "ok" and result["tuned_values"] != result["nominal_values"]
+    with initialize_config_dir(config_dir=str(tmp_path / "tune"), version_base="1.3"):
+        tuned = compose("tuned")
+    for key, value in result["tuned_values"].items():
+        assert tuned[key.split(".")[0]][key.split(".")[1]] == value
+    p = pipeline.prepare(tuned)
+    stepper = pipeline.simulator(p).stepper
+    assert type(stepper.friction) is CoulombStiction and stepper.saturates
+    with RunRecord(tmp_path / "nnaug", p.c["name"]) as record:
+        run = pipeline.run(tuned, record)
+    assert run["status"] == "ok" and p.c["name"] == "fig7_tuned"
+    sig = np.load(tmp_path / "nnaug" / "trajectory.npz")
+    window = (sig["t"] >= 0.5 - 1e-9) & (sig["t"] < 1.0 - 1e-9)
+    J, _ = objective(*(torch.as_tensor(sig[k][:, window]) for k in ("y", "y_nom")),
+                     torch.as_tensor(sig["w_norm"][:, window]) ** 2, "mean", 0.5, cfg.tune.w_penalty)
+    assert float(J) == pytest.approx(result["true_loop"]["tuned"]["J"], rel=1e-12)
+
+
+def test_a_bad_tune_key_is_refused_in_one_line(tmp_path):
+    r = subprocess.run([*console_script("nnaug-tune"), "tune.lrr=0.1", f"hydra.run.dir={tmp_path}"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1 and r.stdout == ""
+    assert r.stderr.count("\n") == 1 and r.stderr.startswith("nnaug-tune: tune.lrr: unknown key; did you mean tune.lr?")
+
+
+@pytest.mark.parametrize("override, message", [
+    ("tune.risk=max", "tune.risk='max': must be one of 'mean', 'cvar'"),
+    ("tune.window=[0.5,2.0]", "tune.window=[0.5, 2.0]: must end by sim.t_final=1.0"),
+    ("tune.params=[update_law.gamma,controller.K1]", "tune.params=['update_law.gamma', 'controller.K1']: must be"),
+    ("+batch.values.update_law={gamma:[50,100]}", "tune.params: update_law.gamma is tuned, and batch.values sets it"),
+])
+def test_bad_tune_values_are_refused(override, message):
+    with pytest.raises(ConfigError) as err:
+        problem(override)
+    assert str(err.value).startswith(message) and "\n" not in str(err.value)
+
+
+def test_the_risk_measures():
+    e = torch.tensor([1.0, 4.0, 2.0, 3.0])
+    assert float(risk(e, "mean", 0.5)) == 2.5
+    assert float(risk(e, "cvar", 0.5)) == 3.5 and float(risk(e, "cvar", 0.1)) == 4.0
+    assert float(risk(e, "cvar", 1.0)) == 2.5
+
+
+def test_the_surrogates_tend_to_the_true_laws():
+    law = CoulombStiction(5, 0.6, 1.0)
+    v = torch.tensor([[-3.0], [-0.5], [0.2], [0.9], [1.5], [4.0]], dtype=torch.float64)
+    true = law(v, torch.empty_like(v))
+    smooth = smooth_friction(law, 1e-3)(v)
+    torch.testing.assert_close(smooth, true, rtol=0, atol=1e-9)
+    u = torch.linspace(-3, 3, 13, dtype=torch.float64)
+    torch.testing.assert_close(smooth_clamp(u, 1.0, 1e-3)[(u.abs() - 1).abs() > 0.1], u.clamp(-1, 1)[
+        (u.abs() - 1).abs() > 0.1], rtol=0, atol=1e-9)
