@@ -40,7 +40,7 @@ def run(cfg: DictConfig, record: RunRecord) -> dict:
     best = min(history, key=lambda it: it.J) if history else None
     tuned_values = best.values if best is not None else problem.nominal
     nominal_traj, nominal = problem.evaluate(problem.nominal)
-    tuned_traj, tuned = problem.evaluate(tuned_values)
+    tuned_traj, tuned = (nominal_traj, nominal) if best is None else problem.evaluate(tuned_values)
     name, run_dir = problem.prepared.c["name"], record.run_dir
     files = [write_tuned(run_dir, problem.cfg, tuned_values)]
     if problem.spec["plots"]:
@@ -58,7 +58,7 @@ def run(cfg: DictConfig, record: RunRecord) -> dict:
               "nominal_values": problem.nominal, "tuned_values": tuned_values, "best_iterate": best.i if best else None,
               "stopped": stopped, "true_loop": {"nominal": _cost(nominal), "tuned": _cost(tuned)},
               "member_seconds": {"tuning": history[-1].member_seconds if history else problem.member_seconds_prefix,
-                                 "evaluation": 2 * problem.batch * problem.t1},
+                                 "evaluation": (1 + (best is not None)) * problem.batch * problem.t1},
               "iterates": [asdict(it) for it in history], "files": [str(f.relative_to(run_dir)) for f in files]}
     record.finish(result)
     return result
@@ -68,7 +68,7 @@ def summary(result: dict) -> str:
     """The one-line summary of a tuning run."""
     before, after = result["true_loop"]["nominal"]["J"], result["true_loop"]["tuned"]["J"]
     values = " ".join(f"{k.split('.')[-1]}={v:.4g}" for k, v in result["tuned_values"].items())
-    n = len(result["iterates"]) - 1
+    n = max(0, len(result["iterates"]) - 1)
     return (f"{result['experiment']}: tune status={result['status']} {n} iterations | true loop J={before:.4g} -> "
             f"{after:.4g} (x{after / before:.3f}) | {values}" + (f" | stopped: {result['stopped']}"
                                                                   if result["stopped"] else ""))

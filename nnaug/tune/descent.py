@@ -49,14 +49,13 @@ class Iterate:
 
 def descend(problem: Problem, on_iterate: Callable[[Iterate], None] | None = None,
             stop: Callable[[], bool] | None = None) -> tuple[list[Iterate], str | None]:
-    """``tune.iterations`` steps of Adam from the configuration's values; every iterate (the last one's
-    cost only, no step after it), and why the descent stopped early (None if it did not)."""
+    """``tune.iterations`` steps of Adam from the configuration's values; every iterate (none with 0 iterations;
+    no step after the last), and why the descent stopped early (None if it did not)."""
     keys, spec = problem.params, problem.spec
-    dtype = problem.sim.b_nu.dtype
-    theta = torch.tensor([math.log(problem.nominal[k]) for k in keys], dtype=dtype, requires_grad=True)
+    theta = torch.tensor([math.log(problem.nominal[k]) for k in keys], dtype=problem.dtype, requires_grad=True)
     opt = torch.optim.Adam([theta], lr=spec["lr"])
     spent, history, why, back = problem.member_seconds_prefix, [], None, 0
-    for i in range(spec["iterations"] + 1):
+    for i in range(spec["iterations"] + 1 if spec["iterations"] else 0):
         p = theta.exp()
         cost = problem.cost({k: p[j] for j, k in enumerate(keys)})
         values = {k: float(p[j].detach()) for j, k in enumerate(keys)}

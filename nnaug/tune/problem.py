@@ -22,7 +22,7 @@ from nnaug.run.config import resolve
 from nnaug.run.schema import TUNE_KEYS, check_keys
 from nnaug.sim.driver import Schedule
 from nnaug.tune.cost import objective
-from nnaug.tune.rollout import Rollout
+from nnaug.tune.rollout import LoopState, Rollout
 
 __all__ = ["Problem", "Cost", "with_values"]
 
@@ -81,17 +81,25 @@ class Problem:
         self.nominal = {key: float(OmegaConf.select(self.cfg, key)) for key in self.params}
         self.dt, self.batch, self.t1 = dt, self.prepared.blocks.n_members, float(t1)
         self.k0, self.k1 = round(t0 / dt), round(t1 / dt)
-        with pipeline.torch_threads(c, self.batch):
-            self.sim = pipeline.simulator(self.prepared)
-            schedule = Schedule.of(self.prepared.blocks.scenario, dt, self.t1)
-            on = torch.nonzero(schedule.adaptive_on[:self.k1]).flatten()
-            if not len(on):
-                raise refuse("tune.window", self.spec["window"], "the adaptive element must be on before its end "
-                             "(the cost does not depend on the tuned parameters otherwise)")
-            self.rollout = Rollout(self.sim, schedule, self.batch, self.spec["smoothing"])
-            self.k_start = min(int(on[0]), self.k0)
-            with torch.no_grad():
-                self.start, _ = self.rollout.run(self.rollout.initial(), self.k_start, {})
+        self.schedule = Schedule.of(self.prepared.blocks.scenario, dt, self.t1)
+        on = torch.nonzero(self.schedule.adaptive_on[:self.k1]).flatten()
+        if not len(on):
+            raise refuse("tune.window", self.spec["window"], "the adaptive element must be on before its end "
+                         "(the cost does not depend on the tuned parameters otherwise)")
+        self.k_start = min(int(on[0]), self.k0)
+        self._start = None
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return pipeline.DTYPES[self.prepared.c["sim"]["dtype"]]
+
+    def start(self) -> tuple[Rollout, LoopState]:
+        """The smoothed loop and its state at :math:`k_s`, simulated (without a graph) at the first call."""
+        if self._start is None:
+            with pipeline.torch_threads(self.prepared.c, self.batch), torch.no_grad():
+                rollout = Rollout(pipeline.simulator(self.prepared), self.schedule, self.batch, self.spec["smoothing"])
+                self._start = rollout, rollout.run(rollout.initial(), self.k_start, {})[0]
+        return self._start
 
     @property
     def member_seconds_prefix(self) -> float:
@@ -106,7 +114,8 @@ class Problem:
     def cost(self, values: dict[str, torch.Tensor]) -> Cost:
         """:math:`J` (:func:`nnaug.tune.cost.objective`) of the smoothed loop for ``values`` (key -> 0-d tensor,
         which may carry autograd), from the cached state at :math:`k_s`."""
-        _, rec = self.rollout.run(self.start, self.k1, values, record_from=self.k0)
+        rollout, start = self.start()
+        _, rec = rollout.run(start, self.k1, values, record_from=self.k0)
         J, errors = objective(rec.y, rec.y_nom, rec.w_sq, self.spec["risk"], self.spec["alpha"],
                               self.spec["w_penalty"])
         return Cost(J, errors.detach(), float(rec.w_sq.detach().mean()))
