@@ -67,12 +67,15 @@ def run_job(cfg: DictConfig) -> None:
 
 
 def check_job(cfg: DictConfig) -> None:
-    """One job of ``nnaug-check``: validation and design checks (``checks.json``), nothing simulated."""
+    """One job of ``nnaug-check``: validation and design checks (``checks.json``), nothing simulated; a
+    configuration with a section ``tune`` (``--config-name tune``) is validated as ``nnaug-tune`` validates it."""
+    from nnaug.tune.problem import Problem
+
     hc = HydraConfig.get()
     record = status.RunRecord(Path(hc.runtime.output_dir), OmegaConf.select(cfg, "name", default=None),
                               f"{hc.job.name}.log")
     with record:
-        pipeline.write_checks(pipeline.prepare(cfg), record)
+        pipeline.write_checks(Problem(cfg).prepared if "tune" in cfg else pipeline.prepare(cfg), record)
         record.finish({"status": "ok", "checks_only": True})
     if record.status != "ok":
         _say("nnaug-check", f"{record.status}: {record.reason}")
