@@ -69,7 +69,10 @@ def _launcher_missing(words: list[str]) -> bool:
 
 def _check(program: str, args: list[str], env: dict, tmp: Path) -> subprocess.CompletedProcess | None:
     """How a documented command is run here: ``nnaug``'s and ``nnaug-check``'s as ``nnaug-check`` into a
-    temporary directory, ``nnaug-reproduce``'s with ``--check``; None for an install step."""
+    temporary directory (``nnaug-tune``'s as ``nnaug-check --config-name tune``), ``nnaug-reproduce``'s with
+    ``--check``; None for an install step."""
+    if program == "nnaug-tune":
+        program, args = "nnaug-check", ["--config-name", "tune", *args]
     if program in ("nnaug", "nnaug-check"):
         where = "hydra.sweep.dir" if "-m" in args else "hydra.run.dir"
         return subprocess.run([*console_script("nnaug-check"), *args, f"{where}={tmp}"], capture_output=True,

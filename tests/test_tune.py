@@ -53,10 +53,11 @@ def short() -> Problem:
 def test_the_rollout_with_the_true_laws_is_the_loop(short):
     p = short.prepared
     schedule = Schedule.of(p.blocks.scenario, p.dt, 1.0)
-    rollout = Rollout(short.sim, schedule, short.batch, smoothing=None)
+    sim = short.start()[0].sim
+    rollout = Rollout(sim, schedule, short.batch, smoothing=None)
     with torch.no_grad():
         _, rec = rollout.run(rollout.initial(), len(schedule.t), {}, record_from=0)
-    traj, _ = pipeline.simulate(p, short.sim, True)
+    traj, _ = pipeline.simulate(p, sim, True)
     np.testing.assert_allclose(rec.y.numpy(), traj.signals["y"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(rec.w_sq.sqrt().numpy(), traj.signals["w_norm"], rtol=0, atol=1e-12)
 
