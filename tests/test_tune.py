@@ -144,3 +144,30 @@ def test_the_surrogates_tend_to_the_true_laws():
     u = torch.linspace(-3, 3, 13, dtype=torch.float64)
     torch.testing.assert_close(smooth_clamp(u, 1.0, 1e-3)[(u.abs() - 1).abs() > 0.1], u.clamp(-1, 1)[
         (u.abs() - 1).abs() > 0.1], rtol=0, atol=1e-9)
+
+
+class _Bowl:
+    """A stand-in problem: J = (log gamma - log 400)^2, whose design checks fail from gamma = 150 on."""
+
+    params, nominal, dtype = ["update_law.gamma"], {"update_law.gamma": 100.0}, torch.float64
+    spec = {"iterations": 15, "lr": 0.3}
+    member_seconds_prefix, member_seconds_gradient = 0.0, 1.0
+
+    def cost(self, values):
+        from nnaug.tune.problem import Cost
+
+        J = (torch.log(values["update_law.gamma"]) - math.log(400.0)) ** 2
+        return Cost(J, J.detach().reshape(1), 0.0)
+
+    def admissible(self, values):
+        return None if values["update_law.gamma"] < 150.0 else "design check failed: G(s)T(s) SPR"
+
+
+def test_every_iterate_passes_the_checks_or_the_descent_stops_at_the_last_that_does():
+    from nnaug.tune.descent import STEPS_BACK, descend
+
+    history, stopped = descend(_Bowl())
+    gammas = [it.values["update_law.gamma"] for it in history]
+    assert all(g < 150.0 for g in gammas) and gammas == sorted(gammas) and gammas[-1] > 140.0
+    assert stopped.startswith("no admissible step") and "SPR" in stopped
+    assert max(it.steps_back for it in history) <= STEPS_BACK
