@@ -121,6 +121,7 @@ def test_a_bad_tune_key_is_refused_in_one_line(tmp_path):
     ("tune.window=[0.5,2.0]", "tune.window=[0.5, 2.0]: must end by sim.t_final=1.0"),
     ("tune.params=[update_law.gamma,controller.K1]", "tune.params=['update_law.gamma', 'controller.K1']: must be"),
     ("+batch.values.update_law={gamma:[50,100]}", "tune.params: update_law.gamma is tuned, and batch.values sets it"),
+    ("update_law=e_mod", "update_law, approximator: nnaug-tune differentiates update_law=sigma_mod"),
 ])
 def test_bad_tune_values_are_refused(override, message):
     with pytest.raises(ConfigError) as err:

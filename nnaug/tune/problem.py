@@ -22,7 +22,7 @@ from nnaug.run.config import resolve
 from nnaug.run.schema import TUNE_KEYS, check_keys
 from nnaug.sim.driver import Schedule
 from nnaug.tune.cost import objective
-from nnaug.tune.rollout import LoopState, Rollout
+from nnaug.tune.rollout import LoopState, Rollout, check_differentiable
 
 __all__ = ["Problem", "Cost", "with_values"]
 
@@ -70,6 +70,7 @@ class Problem:
         check_keys({"tune": self.spec}, TUNE_KEYS)
         self.cfg = _without_tune(cfg)
         self.prepared = pipeline.prepare(self.cfg)
+        check_differentiable(self.prepared.blocks.update_law, self.prepared.blocks.approximator)
         c, dt = self.prepared.c, self.prepared.dt
         t0, t1 = self.spec["window"]
         if t1 > c["sim"]["t_final"] + dt / 2:

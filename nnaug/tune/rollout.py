@@ -31,7 +31,7 @@ from nnaug.sim.driver import Schedule, Simulator, _changes
 from nnaug.tune.surrogate import smooth_clamp, smooth_friction
 from nnaug.update_laws import SigmaModification, sigma_mod_coefficients
 
-__all__ = ["LoopState", "Record", "Rollout"]
+__all__ = ["LoopState", "Record", "Rollout", "check_differentiable"]
 
 
 @dataclass
@@ -58,6 +58,15 @@ class Record:
     w_sq: torch.Tensor
 
 
+def check_differentiable(update_law, approximator) -> None:
+    """Refuse (one line) the blocks the rollout does not differentiate: an update law other than
+    :class:`~nnaug.update_laws.SigmaModification`, an approximator other than
+    :class:`~nnaug.approximators.GaussianRBF`."""
+    if not isinstance(update_law, SigmaModification) or not isinstance(approximator, GaussianRBF):
+        raise ConfigError(f"update_law, approximator: nnaug-tune differentiates update_law=sigma_mod with "
+                          f"approximator=rbf only, not {type(update_law).__name__} with {type(approximator).__name__}")
+
+
 class Rollout:
     """The loop of ``sim`` on ``schedule`` for ``batch`` members, differentiable in :data:`~nnaug.run.schema.TUNABLE`.
 
@@ -76,9 +85,7 @@ class Rollout:
 
     def __init__(self, sim: Simulator, schedule: Schedule, batch: int, smoothing: float | None):
         stepper = sim.stepper
-        if not isinstance(stepper.update_law, SigmaModification) or not isinstance(stepper.approximator, GaussianRBF):
-            raise ConfigError(f"nnaug-tune differentiates update_law=sigma_mod with approximator=rbf only, not "
-                              f"{type(stepper.update_law).__name__} with {type(stepper.approximator).__name__}")
+        check_differentiable(stepper.update_law, stepper.approximator)
         self.sim, self.batch, self.dt = sim, batch, sim.dt
         dtype, device = sim.b_nu.dtype, sim.b_nu.device
         self.ext = schedule.exogenous(dtype, device)
