@@ -59,8 +59,8 @@ class Problem:
 
     Refuses in one line (:class:`~nnaug.rules.ConfigError`) a bad ``tune`` key or value, a window past
     ``sim.t_final`` or before which the adaptive element is never on, a tuned key that ``batch.values``
-    also sets, and a loop the rollout cannot differentiate; the rest of the configuration is validated and its
-    design checks enforced as for ``nnaug`` (:func:`nnaug.run.pipeline.prepare`).
+    also sets, and a loop the rollout cannot differentiate; the rest of the configuration is validated as
+    ``nnaug`` validates it (:func:`nnaug.run.pipeline.prepare`). Nothing is simulated before :meth:`start`.
     """
 
     def __init__(self, cfg: DictConfig):
