@@ -4,7 +4,6 @@ the outputs (:mod:`nnaug.tune.outputs`); ``metrics.json`` holds every iterate an
 
 from __future__ import annotations
 
-import logging
 import math
 from dataclasses import asdict
 
@@ -21,7 +20,6 @@ from nnaug.tune.problem import Cost, Problem
 
 __all__ = ["run", "summary"]
 
-log = logging.getLogger(__name__)
 
 #: seconds of the true loop shown before the tuning window in the before/after figure
 SHOWN_BEFORE = 1.0

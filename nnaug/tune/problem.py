@@ -36,11 +36,11 @@ class Cost:
     w_sq: float
 
 
-def with_values(cfg: DictConfig, values: dict[str, float], **more) -> DictConfig:
-    """A copy of ``cfg`` with ``values`` (configuration key -> value) and ``more`` (``sim__t_final=...``) set."""
+def with_values(cfg: DictConfig, values: dict[str, float]) -> DictConfig:
+    """A copy of ``cfg`` with ``values`` (configuration key -> value) set."""
     out = copy.deepcopy(cfg)
     OmegaConf.set_readonly(out, False)
-    for key, value in {**values, **{k.replace("__", "."): v for k, v in more.items()}}.items():
+    for key, value in values.items():
         OmegaConf.update(out, key, float(value), merge=False)
     return out
 
@@ -139,7 +139,7 @@ class Problem:
     def evaluate(self, values: dict[str, float]):
         """The configuration with ``values`` run by nnaug's own loop up to the window's end, with the true friction
         and saturation laws: its :class:`~nnaug.sim.trajectory.Trajectory` and :class:`Cost` over the window."""
-        p = pipeline.prepare(with_values(self.cfg, values, sim__t_final=self.t1))
+        p = pipeline.prepare(with_values(self.cfg, {**values, "sim.t_final": self.t1}))
         with pipeline.torch_threads(p.c, self.batch):
             traj, _ = pipeline.simulate(p, pipeline.simulator(p), True, desc=f"{p.c['name']} (true loop)")
         sig = traj.signals
