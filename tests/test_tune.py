@@ -92,8 +92,11 @@ def test_the_tuned_configuration_is_what_nnaug_runs_on_the_true_plant(tmp_path):
         with RunRecord(tmp_path / "tune", "fig7") as record:
             result = app.run(cfg, record)
     assert result["status"] == "ok" and result["tuned_values"] != result["nominal_values"]
+    for name in ("tuned.yaml", "checks.json", "metrics.json"):
+        assert (tmp_path / "tune" / name).stat().st_size > 0, name
+    assert len(list((tmp_path / "tune" / "tb").glob("events.out.tfevents.*.tune"))) == 1
     with initialize_config_dir(config_dir=str(tmp_path / "tune"), version_base="1.3"):
-        tuned = compose("tuned")
+        tuned = compose("tuned", ["~sinks.plots", "~sinks.tensorboard", "baseline=false"])  # trajectory.npz alone
     for key, value in result["tuned_values"].items():
         assert tuned[key.split(".")[0]][key.split(".")[1]] == value
     p = pipeline.prepare(tuned)
