@@ -140,6 +140,8 @@ BAD = [  # (override, expected start of the one-line refusal)
     ("controller.K1=-1", "controller.K1=-1: must be a finite number >= 0"),
     ("controller.a1=0", "controller.a1=0: must be a finite number > 0"),
     ("compensator.den=[0,1]", "compensator.den=[0, 1]: must be a list of finite numbers, the first != 0"),
+    ("compensator.den=[2.2e-308,0]", "compensator: compensator.num_dc=[427.0, 1468.88], compensator.num_ad=[40.0, "
+                                     "200.0], compensator.den=[2.2e-308, 0]: the realisation is not finite"),
     ("compensator.num_dc=[1,2,3]", "compensator.num_dc=[1, 2, 3]: must have at most 2 coefficients"),
     ("spr.T=[1]", "spr.T=[1]: must be a list of 2 or more finite numbers"),
     ("features.delay=0.1005", "features.delay=0.1005: must be a positive multiple of sim.dt=0.001"),

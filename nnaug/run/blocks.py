@@ -7,11 +7,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import control as ct
+import numpy as np
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
 from nnaug.interfaces import Approximator, Features, InterfaceError, Plant, UpdateLaw
-from nnaug.rules import ConfigError, show
+from nnaug.rules import ConfigError, is_list, show
 from nnaug.run.config import affected_groups, member_groups
 from nnaug.run.schema import GROUPS
 
@@ -40,10 +41,22 @@ class Blocks:
         return self.plants[0]
 
 
+def _finite(group: str, node: Mapping, block, member: str):
+    """``block``, refused in one line when it is a linear block (python-control systems) whose realisation is not
+    finite: coefficients that overflow when divided by the first of their denominator, e.g. ``den=[1e-308, 1]``."""
+    systems = block if isinstance(block, list) else [block]
+    for sys in (s for s in systems if isinstance(s, ct.StateSpace)):
+        if not all(np.isfinite(m).all() for m in (sys.A, sys.B, sys.C, sys.D)):
+            given = ", ".join(f"{group}.{k}={show(v)}" for k, v in node.items() if is_list(v))
+            raise ConfigError(f"{group}: {given}: the realisation is not finite; the coefficients divided by the "
+                              f"first of their denominator must be finite numbers{member}")
+    return block
+
+
 def _build(group: str, node: Mapping, extra: dict, member: str = ""):
     """One block from its resolved node; a constructor's refusal in one line."""
     try:
-        return instantiate(node, _convert_="all", **extra)
+        block = instantiate(node, _convert_="all", **extra)
     except Exception as err:  # noqa: BLE001  a constructor's refusal, whatever its type
         cause = err
         while cause.__cause__ is not None and not isinstance(cause, ConfigError):
@@ -52,6 +65,7 @@ def _build(group: str, node: Mapping, extra: dict, member: str = ""):
             raise ConfigError(f"{cause}{member}") from None
         msg = str(cause).strip().splitlines()[0] if str(cause).strip() else ""
         raise ConfigError(f"{group}: cannot be built ({type(cause).__name__}: {msg}){member}") from None
+    return _finite(group, node, block, member)
 
 
 def _stack(group: str, members: list):
