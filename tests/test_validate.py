@@ -276,8 +276,10 @@ def scaled(value):
 OVERRIDE = st.sampled_from(KEYS).flatmap(lambda k: st.tuples(st.just(k), st.one_of(ANY, *[scaled(DEFAULTS[k])] * 3)))
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                                                 HealthCheck.too_slow])
+# derandomized: the same 60 cases on every machine and run, so that CI cannot fail on a case no one has seen
+# (derandomize=False explores further: a case it finds goes into BAD above)
+@settings(max_examples=60, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(overrides=st.lists(OVERRIDE, min_size=1, max_size=3))
 def test_random_overrides_are_refused_or_run(compose_cfg, tmp_path, overrides):
     """Whatever the overrides: Hydra refuses them itself, or the validator refuses them with one line,
