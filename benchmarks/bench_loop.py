@@ -30,6 +30,7 @@ import time
 import torch
 
 from nnaug.run.pipeline import DTYPES, torch_threads
+from nnaug.sim.engines import runs_native
 
 from common import build, window
 
@@ -53,7 +54,7 @@ def measure(batch: int, steps: int, dtype: str, device: str, vary: str, record_e
             torch.cuda.synchronize()
         return traj, time.perf_counter() - start
 
-    with torch_threads(p.c, batch):
+    with torch_threads(p.c, batch, runs_native(sim)):
         runs = [run() for _ in range(repeat)]
         traj, wall = runs[0][0], statistics.median(w for _, w in runs)
         out = {"bench": "loop", "batch": batch, "steps": len(schedule.t), "dtype": dtype, "device": device,

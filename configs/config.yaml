@@ -22,7 +22,7 @@ sim:
   dtype: float64     # float64 | float32
   device: cpu
   record_every: 1    # record every n-th sample (memory of large batches)
-  threads: null      # torch intra-op threads; null: 1 below 512 members, every core from there; 0: torch's default
+  threads: null      # threads of the loop; null: 1 below 32 members (native) or 512 (torch), all cores from there
   divergence_bound: 1.0e+6  # a member diverges once a state or adapted parameter exceeds this (SI units); null: NaN/Inf only
   engine: native       # native (C++ kernel of the built-in blocks) | torchscript (compiled where it can be) | eager (plain torch, the reference)
 

@@ -97,13 +97,18 @@ def test_batched_run_writes_per_member_metrics_and_the_best(tmp_path):
     assert np.all(np.isfinite(arrays["y"][1:]))
 
 
-@pytest.mark.parametrize("threads, members, expected", [
-    (None, 1, 1), (None, ALL_CORES_FROM - 1, 1), (None, ALL_CORES_FROM, os.cpu_count()), (3, 4096, 3), (0, 1, 0)])
-def test_torch_threads_by_batch_size(threads, members, expected):
-    """sim.threads null: one thread for small batches, every core for large ones; a number is used as given."""
+TORCH, NATIVE = ALL_CORES_FROM["torch"], ALL_CORES_FROM["native"]
+
+
+@pytest.mark.parametrize("threads, members, native, expected", [
+    (None, 1, False, 1), (None, TORCH - 1, False, 1), (None, TORCH, False, os.cpu_count()),
+    (None, NATIVE - 1, True, 1), (None, NATIVE, True, os.cpu_count()), (3, 4096, True, 3), (0, 1, False, 0)])
+def test_torch_threads_by_batch_size(threads, members, native, expected):
+    """sim.threads null: one thread for small batches, every core for large ones (from fewer members on the native
+    kernel); a number is used as given."""
     c = resolve(_cfg("sim.threads=null" if threads is None else f"sim.threads={threads}"))
     before = torch.get_num_threads()
-    with torch_threads(c, members):
+    with torch_threads(c, members, native):
         inside = torch.get_num_threads()
     assert inside == (expected or before)  # 0: torch's own setting
     assert torch.get_num_threads() == before  # restored

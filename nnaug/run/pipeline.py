@@ -28,6 +28,7 @@ from nnaug.run.schema import check_config
 from nnaug.run.status import RunRecord, describe_os_error
 from nnaug.run.validate import check_blocks, check_relations
 from nnaug.sim.driver import Schedule, Simulator
+from nnaug.sim.engines import runs_native
 from nnaug.sim.trajectory import Trajectory
 from nnaug.sinks import FinishedRun
 
@@ -38,8 +39,10 @@ log = logging.getLogger(__name__)
 
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
 #: with ``sim.threads`` null, a batch of this many members or more runs on every core, a smaller one on one
-#: thread (``bench_loop.py --threads``: 16 members 24 % slower on two threads, 1024 members 28 % faster)
-ALL_CORES_FROM = 512
+#: thread: on torch (``bench_loop.py --threads``: 16 members 24 % slower on two threads, 1024 members 28 % faster),
+#: and on the native kernel, whose threads each take whole blocks of 16 members (32 members 1.7x, 256 members
+#: 1.8x as fast on two threads as on one, float64)
+ALL_CORES_FROM = {"torch": 512, "native": 32}
 #: wall time (s) before a run shows its progress bar: short runs stay quiet
 PROGRESS_DELAY = 2.0
 
@@ -90,12 +93,13 @@ def simulator(p: Prepared) -> Simulator:
 
 
 @contextlib.contextmanager
-def torch_threads(c: dict, n_members: int):
-    """torch's intra-op threads for the run (``sim.threads``; null: one thread below :data:`ALL_CORES_FROM`
-    members, every core from there; 0: torch's setting), restored after."""
+def torch_threads(c: dict, n_members: int, native: bool = False):
+    """torch's intra-op threads for the run, which the native kernel takes as its own (``sim.threads``; null: one
+    thread below :data:`ALL_CORES_FROM` members of the loop's engine, ``native`` or torch, every core from there;
+    0: torch's setting), restored after."""
     wanted = c["sim"]["threads"]
     if wanted is None:
-        wanted = 1 if n_members < ALL_CORES_FROM else os.cpu_count() or 1
+        wanted = 1 if n_members < ALL_CORES_FROM["native" if native else "torch"] else os.cpu_count() or 1
     previous = torch.get_num_threads()
     if wanted:
         torch.set_num_threads(wanted)
@@ -148,8 +152,8 @@ def run(cfg: DictConfig, record: RunRecord, hparams: dict | None = None) -> dict
     c, adaptive = p.c, p.c["adaptive"]["enabled"]
     sinks = [instantiate(node, _convert_="all") for node in c["sinks"].values()]
     every = [n for n in (s.snapshot_every(p.dt) for s in sinks) if n > 0]
-    with torch_threads(c, p.blocks.n_members):
-        sim = simulator(p)
+    sim = simulator(p)
+    with torch_threads(c, p.blocks.n_members, runs_native(sim)):
         traj, wall = simulate(p, sim, adaptive, min(every) if every and adaptive else 0, record.stop)
         base = None
         if adaptive and c["baseline"] and traj.status.count("diverged") < traj.batch and not record.stop():

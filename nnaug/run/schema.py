@@ -96,7 +96,8 @@ KEYS: dict[str, Key] = {
     "sim.dtype": Key(choice("float64", "float32"), "precision of the simulation"),
     "sim.device": Key(Rule("must be cpu, or cuda[:i] where CUDA is available", _device), "cpu or cuda[:i]"),
     "sim.threads": Key(optional(integer(0, 1024)),
-                       "torch threads; null: one below 512 members, every core from there; 0: torch's default"),
+                       "threads of the loop (torch's, the native kernel's); null: one below 32 members on the native "
+                       "kernel and below 512 on torch, every core from there; 0: torch's default"),
     "sim.record_every": Key(integer(1, MAX_SAMPLES), "record every n-th sample (memory of large batches)"),
     "sim.divergence_bound": Key(optional(BOUND), "a member diverges once a state or an adapted parameter "
                                 "exceeds this in magnitude (SI units); null: only NaN/Inf"),

@@ -19,7 +19,7 @@ from torch import nn
 from nnaug.features import DelayLine
 from nnaug.interfaces import Approximator, Features, FrictionLaw, Plant, UpdateLaw, check_approximator
 from nnaug.linear import ColumnFilter, discretise
-from nnaug.sim.engines import build, compiled
+from nnaug.sim.engines import compiled, runs_native
 from nnaug.sim.fuse import MODES, FusedSystem, fuse
 from nnaug.sim.stepper import Stepper
 from nnaug.sim.trajectory import Trajectory, derived_signals
@@ -155,8 +155,7 @@ class Simulator(nn.Module):
         self.register_buffer("b_d", torch.as_tensor(squeeze(system.b_d)))
         self.register_buffer("R", torch.as_tensor(system.R))
         self.stepper = Stepper(approximator, update_law, ColumnFilter(discretise(spr, dt)), friction, limit, system.D_r)
-        if engine == "native":
-            build(self)
+        runs_native(self)  # the native kernel built now, not in the first run's loop time
 
     @classmethod
     def of_blocks(cls, plants: list[Plant], model, controller, compensator, spr, features: Features,

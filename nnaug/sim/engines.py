@@ -8,7 +8,7 @@ import warnings
 
 import torch
 
-__all__ = ["ENGINES", "build", "compiled"]
+__all__ = ["ENGINES", "runs_native", "compiled"]
 
 log = logging.getLogger(__name__)
 
@@ -37,14 +37,19 @@ def _script(stepper):
         return stepper
 
 
-def build(sim) -> None:
-    """Build (or load from the cache) the native kernel of the simulator ``sim`` now, so that its first run's loop
-    time leaves the build out; a build that fails is left for that run, which then says why and runs on torch."""
+def runs_native(sim) -> bool:
+    """Whether the native kernel runs the loop of the simulator ``sim``: ``sim.engine=native``, blocks the kernel
+    has, on the CPU, and the kernel built (or loaded from the cache) now, which leaves the build out of the loop
+    time; a build that fails is left for the run, which then says why and runs on torch."""
     from nnaug.sim import native
 
-    if native.unsupported(sim.stepper, sim.b_nu.device) is None:
-        with contextlib.suppress(RuntimeError, OSError):
-            native.library(native.sizes(sim))
+    if sim.engine != "native" or native.unsupported(sim.stepper, sim.b_nu.device) is not None:
+        return False
+    try:
+        native.library(native.sizes(sim))
+    except (RuntimeError, OSError):
+        return False
+    return True
 
 
 def _native(stepper, run):
