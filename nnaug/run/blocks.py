@@ -3,6 +3,7 @@ of each group with per-member values, combined by the block's own ``stack``."""
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -56,7 +57,9 @@ def _finite(group: str, node: Mapping, block, member: str):
 def _build(group: str, node: Mapping, extra: dict, member: str = ""):
     """One block from its resolved node; a constructor's refusal in one line."""
     try:
-        block = instantiate(node, _convert_="all", **extra)
+        with warnings.catch_warnings():  # numpy's overflow warnings: what overflowed is refused by _finite
+            warnings.simplefilter("ignore", RuntimeWarning)
+            block = instantiate(node, _convert_="all", **extra)
     except Exception as err:  # noqa: BLE001  a constructor's refusal, whatever its type
         cause = err
         while cause.__cause__ is not None and not isinstance(cause, ConfigError):
