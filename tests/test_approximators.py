@@ -7,6 +7,9 @@ import torch
 
 from nnaug.approximators import GaussianRBF, SingleHiddenLayer
 
+#: float64's rounding unit, which the tolerances of computed values here are scaled from
+EPS = np.finfo(np.float64).eps
+
 
 def naive_basis(eta, centers, width):
     """phi_k = exp(-||eta - c_k||^2 / (2 sigma)), one neuron and one member at a time."""
@@ -30,7 +33,8 @@ def test_basis_equals_direct_formula(n_eta, n_centers, width):
     ref = naive_basis(eta, rbf.centers.numpy(), width)
     assert phi.shape == (5, n_centers)
     np.testing.assert_allclose(phi, ref, rtol=1e-12, atol=1e-15)
-    assert phi[-1, 0] == pytest.approx(1.0, abs=1e-14)
+    # on a centre the exponent is a difference of terms of size |eta|^2 / (2 width): its rounding, not exactly 0
+    assert phi[-1, 0] == pytest.approx(1.0, abs=16 * EPS * (1 + eta[-1] @ eta[-1]) / (2 * width))
 
 
 @pytest.mark.parametrize("B", [1, 3])  # output_layer: one product for a single member, vecdot for several
@@ -64,7 +68,7 @@ def test_centres_on_grid_and_seeded():
     assert torch.all(a.centers[:, 0] == 1.0)  # bias coordinate
     levels = np.linspace(-1, 1, 5)
     dist = np.abs(a.centers[:, 1:].numpy()[..., None] - levels).min(-1)
-    assert dist.max() < 1e-15
+    assert dist.max() <= 4 * EPS  # torch's and numpy's linspace on [-1, 1] may round differently
     # 78 x 11 draws from 5 levels: every level is used
     assert {float(x) for x in np.round(a.centers[:, 1:].numpy().ravel(), 12)} == set(np.round(levels, 12))
 
@@ -78,7 +82,7 @@ def test_grid_placement_gives_distinct_grid_points():
     C = a.centers.numpy()
     assert C.shape == (20, 4) and a.n_basis == 20
     np.testing.assert_array_equal(C[:, 0], 1.0)
-    assert np.abs(C[:, 1:, None] - levels).min(-1).max() < 1e-15
+    assert np.abs(C[:, 1:, None] - levels).min(-1).max() <= 4 * EPS  # levels of size 1, up to their rounding
     assert len({tuple(row) for row in C.tolist()}) == 20  # distinct
     assert torch.equal(a.centers, b.centers) and not torch.equal(a.centers, c.centers)
     # the whole grid: 3**3 points, each exactly once
