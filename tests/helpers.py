@@ -108,6 +108,14 @@ def rel_rms(x: np.ndarray, ref: np.ndarray) -> float:
     return float(np.sqrt(np.mean((x - ref) ** 2)) / np.sqrt(np.mean(ref**2)))
 
 
+def rounding(*signals, ulps: float = 64) -> float:
+    """An absolute tolerance at float64 rounding, scaled to the signal: ``ulps`` rounding units of the largest
+    magnitude in ``signals`` (for the entries of a computed value that are zero or near it, where a relative
+    tolerance says nothing)."""
+    return ulps * float(np.finfo(np.float64).eps) * max(float(np.max(np.abs(np.asarray(s, dtype=float))))
+                                                        for s in signals)
+
+
 @contextlib.contextmanager
 def hydra_compose(overrides=(), config_name="config"):
     """Hydra's compose API on the package's configs; yields the composed config."""

@@ -7,6 +7,8 @@ import torch
 
 from nnaug.approximators import GaussianRBF, SingleHiddenLayer
 
+from helpers import rounding
+
 #: float64's rounding unit, which the tolerances of computed values here are scaled from
 EPS = np.finfo(np.float64).eps
 
@@ -32,7 +34,7 @@ def test_basis_equals_direct_formula(n_eta, n_centers, width):
     phi = rbf.basis(torch.as_tensor(eta)).numpy()
     ref = naive_basis(eta, rbf.centers.numpy(), width)
     assert phi.shape == (5, n_centers)
-    np.testing.assert_allclose(phi, ref, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(phi, ref, rtol=1e-12, atol=rounding(ref))
     # on a centre the exponent is a difference of terms of size |eta|^2 / (2 width): its rounding, not exactly 0
     assert phi[-1, 0] == pytest.approx(1.0, abs=16 * EPS * (1 + eta[-1] @ eta[-1]) / (2 * width))
 
@@ -92,7 +94,7 @@ def test_grid_placement_gives_distinct_grid_points():
     # the paper's 12 inputs, 5 levels: 78 distinct points of the 5**11 grid
     paper = GaussianRBF(12, placement="grid", seed=0).centers.numpy()
     assert len({tuple(row) for row in paper.tolist()}) == 78
-    assert np.abs(paper[:, 1:, None] - np.linspace(-1, 1, 5)).min(-1).max() < 1e-15
+    assert np.abs(paper[:, 1:, None] - np.linspace(-1, 1, 5)).min(-1).max() <= 4 * EPS
     with pytest.raises(ValueError):
         GaussianRBF(4, n_centers=28, grid_levels=3, placement="grid")  # more centres than grid points
     with pytest.raises(ValueError):
@@ -149,9 +151,9 @@ def test_shl_forward_and_regressors_equal_direct_formula(activation):
     ref_nu, ref_W, ref_V = naive_shl(eta, W, V, activation, 1.7, 0.8)
     assert nu.shape == (4, 1) and len(regs) == 2
     assert regs[0].shape == W.shape and regs[1].shape == V.shape
-    np.testing.assert_allclose(nu.numpy()[:, 0], ref_nu, rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(regs[0].numpy(), ref_W, rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(regs[1].numpy(), ref_V, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(nu.numpy()[:, 0], ref_nu, rtol=1e-12, atol=rounding(ref_nu))
+    np.testing.assert_allclose(regs[0].numpy(), ref_W, rtol=1e-12, atol=rounding(ref_W))
+    np.testing.assert_allclose(regs[1].numpy(), ref_V, rtol=1e-12, atol=rounding(ref_V))
     assert shl.n_basis == 6
 
 
@@ -164,12 +166,13 @@ def test_shl_regressors_are_the_derivatives_of_nu(activation):
     Wt, Vt = torch.as_tensor(W).requires_grad_(), torch.as_tensor(V).requires_grad_()
     nu, regs = shl(eta_t, [Wt, Vt])
     dW, dV = torch.autograd.grad(nu.sum(), [Wt, Vt])  # members are independent: the sum separates them
-    np.testing.assert_allclose(regs[1].detach().numpy(), dV.numpy(), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(regs[1].detach().numpy(), dV.numpy(), rtol=1e-12, atol=rounding(dV.numpy()))
     z = np.einsum("bi,bij->bj", eta, V)
     s = 1 / (1 + np.exp(-1.7 * z)) if activation == "sigmoid" else np.tanh(1.7 * z)
     ds = 1.7 * s * (1 - s) if activation == "sigmoid" else 1.7 * (1 - s * s)
     correction = np.concatenate([np.zeros((4, 1)), ds * z], 1)
-    np.testing.assert_allclose(regs[0].detach().numpy() + correction, dW.numpy(), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(regs[0].detach().numpy() + correction, dW.numpy(), rtol=1e-12,
+                               atol=rounding(dW.numpy()))
 
     def nu_of(Wn, Vn):
         return shl(eta_t, [torch.as_tensor(Wn), torch.as_tensor(Vn)])[0].numpy()[:, 0]

@@ -21,6 +21,8 @@ from nnaug.design import (
 )
 from nnaug.linear import error_compensator, middle_disk_model, plant_model, spr_filter
 
+from helpers import rounding
+
 #: eq. (58): P = s^3 + 42.6 s^2 + 427 s + 427 * 3.44, N_ad = 40 (s + 5), T = s + 1
 P58 = np.array([1.0, 42.6, 427.0, 427.0 * 3.44])
 W = np.logspace(-3, 4, 2000)
@@ -54,7 +56,7 @@ def test_split_reproduces_P(r):
 
 def test_error_base():
     np.testing.assert_array_equal(error_base(3), [1.0, 0.0, 0.0, 0.0])
-    np.testing.assert_allclose(error_base(2, plant_model(c=0.5)), [1.0, 0.5, 0.0], atol=1e-15)
+    np.testing.assert_allclose(error_base(2, plant_model(c=0.5)), [1.0, 0.5, 0.0], atol=rounding([1.0, 0.5]))
     with pytest.raises(ValueError, match="no finite zeros"):
         error_base(2, middle_disk_model())
 

@@ -23,7 +23,7 @@ from nnaug.linear import spr_filter
 from nnaug.plant import TorsionalPendulum
 from nnaug.update_laws import EModification, Projection, SigmaModification
 
-from helpers import DT, grid, make_loop, rel_rms, run, square_wave
+from helpers import DT, grid, make_loop, rel_rms, rounding, run, square_wave
 
 SIGNALS = ["y", "u", "y_m", "y_ad", "nu_ad", "nu_dc", "ytilde", "w_norm", "delta"]
 N_ETA = DelayedIO().n_eta(DT)
@@ -123,7 +123,7 @@ def test_a_loop_the_kernel_cannot_run_goes_to_torch_with_one_line(caplog):
     lines = [r.getMessage() for r in caplog.records if "native" in r.getMessage()]
     assert len(lines) == 1 and "\n" not in lines[0] and "CosineFeatures" in lines[0]
     for name in SIGNALS:
-        np.testing.assert_allclose(sigs[0][name], sigs[1][name], rtol=1e-12, atol=1e-14, err_msg=name)
+        np.testing.assert_allclose(sigs[0][name], sigs[1][name], rtol=1e-12, atol=rounding(sigs[1][name]), err_msg=name)
 
 
 @pytest.mark.parametrize("cause", ["no_compiler", "cache_under_a_file"])
@@ -148,4 +148,4 @@ def test_a_kernel_that_cannot_be_built_goes_to_torch_with_one_line(cause, tmp_pa
     ref, _ = run(make_loop(engine="eager"), t, y_c, V_d, adaptive=on)
     assert traj.status == ["ok"]
     for name in SIGNALS:
-        np.testing.assert_allclose(sig[name], ref[name], rtol=1e-12, atol=1e-14, err_msg=name)
+        np.testing.assert_allclose(sig[name], ref[name], rtol=1e-12, atol=rounding(ref[name]), err_msg=name)

@@ -31,7 +31,7 @@ from nnaug.plant import TorsionalPendulum
 from nnaug.sim.fuse import OUTPUTS
 from nnaug.update_laws import SigmaModification
 
-from helpers import console_script
+from helpers import console_script, rounding
 
 TESTS = Path(__file__).parent
 
@@ -84,7 +84,7 @@ def test_an_update_law_of_ones_own(tmp_path):
     for r, _, _ in (*runs.values(), ref):
         assert r.returncode == 0, r.stderr
     plain, same = np.load(ref[2] / "trajectory.npz"), np.load(runs[0.0][2] / "trajectory.npz")
-    np.testing.assert_allclose(same["w_norm"], plain["w_norm"], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(same["w_norm"], plain["w_norm"], rtol=1e-12, atol=rounding(plain["w_norm"]))
     assert runs[10.0][1]["w_norm_final"] == 0.0
     assert 0 < runs[0.02][1]["w_norm_final"] < ref[1]["w_norm_final"]
 

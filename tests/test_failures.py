@@ -22,7 +22,7 @@ from nnaug.run.status import RunRecord
 from nnaug.sim.driver import CHUNK, Schedule
 from nnaug.update_laws import SigmaModification
 
-from helpers import DT, console_script, finish, grid, make_loop, run, square_wave
+from helpers import DT, console_script, finish, grid, make_loop, rounding, run, square_wave
 
 #: the absurd gain of the issue, sampled as a real-time (forward Euler) implementation does
 ABSURD = ["update_law.gamma=1e12", "update_law.integrator=euler"]
@@ -97,7 +97,7 @@ def test_diverged_member_is_masked_and_the_others_finish():
     assert np.isnan(traj.weights["W"][traj.weight_times >= traj.t_diverged[1], 1]).all()
     alone, _ = run(make_loop(update_law=SigmaModification(gamma=100.0, sigma=0.5, integrator="euler")), t, y_c,
                    adaptive=True)
-    np.testing.assert_allclose(sig["y"][0], alone["y"], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(sig["y"][0], alone["y"], rtol=1e-12, atol=rounding(alone["y"]))
 
 
 def test_stop_ends_the_run_after_a_chunk():

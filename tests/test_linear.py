@@ -21,7 +21,7 @@ from nnaug.linear import (
 )
 from nnaug.plant import TorsionalPendulum
 
-from helpers import C_MODEL, DT, K_N, K_SHAFT, K_VT, LEAD_FIG6, LEAD_FIG7, J
+from helpers import C_MODEL, DT, K_N, K_SHAFT, K_VT, LEAD_FIG6, LEAD_FIG7, J, rounding
 
 W = np.array([0.03, 0.3, 1.0, 2.9, 10.0, 16.0, 41.0, 300.0])  # rad/s
 S = 1j * W
@@ -131,8 +131,8 @@ def test_discretise_is_exact_zoh(i):
     M = np.zeros((n + m, n + m))
     M[:n, :n], M[:n, n:] = sys.A * DT, sys.B * DT
     E = sl.expm(M)
-    np.testing.assert_allclose(d.A, E[:n, :n], rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(d.B, E[:n, n:], rtol=1e-10, atol=1e-16)
+    np.testing.assert_allclose(d.A, E[:n, :n], rtol=1e-12, atol=rounding(E[:n, :n]))
+    np.testing.assert_allclose(d.B, E[:n, n:], rtol=1e-10, atol=rounding(E[:n, n:]))
     np.testing.assert_array_equal(d.C, sys.C)
     np.testing.assert_array_equal(d.D, sys.D)
     assert d.dt == DT

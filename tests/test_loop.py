@@ -29,6 +29,7 @@ from helpers import (
     grid,
     make_loop,
     rel_rms,
+    rounding,
     run,
     sampled_response,
     square_wave,
@@ -115,7 +116,7 @@ def test_linear_signals_vs_sampled_blocks(integrator):
     np.testing.assert_allclose(sig["y_m"], xm[0], rtol=0, atol=1e-12)
     np.testing.assert_allclose(sig["x_m[0]"], xm[1], rtol=0, atol=1e-12)
     np.testing.assert_allclose(sig["x_m[1]"], xm[2], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(sig["ytilde"], sig["y_m"] - sig["y"], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(sig["ytilde"], sig["y_m"] - sig["y"], rtol=0, atol=rounding(sig["y_m"], sig["y"]))
     np.testing.assert_allclose(sig["y_ad"], sampled_response(ad, DT, tt, sig["ytilde"])[0], rtol=0, atol=1e-12)
     np.testing.assert_allclose(sig["nu_dc"], sampled_response(dc, DT, tt, sig["ytilde"])[0], rtol=0, atol=1e-11)
     np.testing.assert_allclose(sig["y_nom"], sampled_response(nominal_loop(model, lead_controller(**LEAD_FIG7)), DT,
@@ -341,7 +342,7 @@ def test_record_every_subsamples():
     full, _ = run(make_loop(), t, y_c, V_d, **kw)
     sub, _ = run(make_loop(), t, y_c, V_d, record_every=7, **kw)
     for name in [*SIGNALS, "t", "y_c", "u_prev"]:
-        np.testing.assert_allclose(sub[name], full[name][::7], rtol=1e-13, atol=1e-15, err_msg=name)
+        np.testing.assert_allclose(sub[name], full[name][::7], rtol=1e-13, atol=rounding(full[name]), err_msg=name)
 
 
 def test_divergence_is_reported():

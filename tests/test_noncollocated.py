@@ -14,7 +14,7 @@ from nnaug.linear import lqg_controller, middle_disk_model, nominal_loop, plant_
 from nnaug.plant import TorsionalPendulum
 from nnaug.run.pipeline import prepare, simulate, simulator
 
-from helpers import B_DAMP, C_MODEL, K_N, K_SHAFT, K_VT, J
+from helpers import B_DAMP, C_MODEL, K_N, K_SHAFT, K_VT, J, rounding
 
 S = 1j * np.array([0.01, 0.3, 1.0, 5.0, 16.0, 19.6, 27.7, 100.0])
 WEIGHTS = {"q_y": 30.0, "q_dy": 30.0, "rho": 1.0, "w": 1.0, "v": 1.0}
@@ -44,7 +44,7 @@ def test_middle_disk_model_relative_degree_rest_and_low_frequency():
     r, D_r = relative_degree(m)
     assert r == 4 and D_r == pytest.approx(K_SHAFT * K_VT / (2 * J**2), rel=1e-12)
     # every [y, 0, 0, 0] is a rest state with output y
-    np.testing.assert_allclose(m.A @ [1.0, 0, 0, 0], 0.0, atol=1e-15)
+    np.testing.assert_allclose(m.A @ [1.0, 0, 0, 0], 0.0, atol=rounding(m.A))
     assert (m.C[0] @ [1.0, 0, 0, 0]) == 1.0
     # its low-frequency part is the collocated model (55): K_n = K_vt/(3J), c = B/J
     s = 1j * np.array([1e-3, 1e-2])

@@ -14,7 +14,7 @@ import torch
 from nnaug.linear import lead_controller
 from nnaug.plant import TorsionalPendulum, residual_velocity
 
-from helpers import DT, K_VT, LEAD_FIG6, LEAD_FIG7, J, grid, make_loop, run
+from helpers import DT, K_VT, LEAD_FIG6, LEAD_FIG7, J, grid, make_loop, rounding, run
 
 # ----------------------------------------------------------------------------------------------
 # continuous model
@@ -115,8 +115,8 @@ def test_rk4_map_is_rk4_stage_by_stage(h):
     plant = TorsionalPendulum(integrator="rk4")
     sysc, sysd = plant.continuous(), plant.discrete(h)
     Phi, Gam = rk4_stage_by_stage(sysc.A, sysc.B, h)
-    np.testing.assert_allclose(sysd.A, Phi, rtol=1e-13, atol=1e-15)
-    np.testing.assert_allclose(sysd.B, Gam, rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(sysd.A, Phi, rtol=1e-13, atol=rounding(Phi))
+    np.testing.assert_allclose(sysd.B, Gam, rtol=1e-12, atol=rounding(Gam))
     np.testing.assert_array_equal(sysd.C, sysc.C)
     assert sysd.dt == h
 
@@ -140,8 +140,8 @@ def test_zoh_map_is_exact_sampling():
     plant = TorsionalPendulum(integrator="zoh")
     sysc, sysd = plant.continuous(), plant.discrete(DT)
     Phi, Gam = exact_zoh(sysc.A, sysc.B, DT)
-    np.testing.assert_allclose(sysd.A, Phi, rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(sysd.B, Gam, rtol=1e-10, atol=1e-18)
+    np.testing.assert_allclose(sysd.A, Phi, rtol=1e-12, atol=rounding(Phi))
+    np.testing.assert_allclose(sysd.B, Gam, rtol=1e-10, atol=rounding(Gam))
 
 
 def test_unknown_integrator_is_rejected():
@@ -163,7 +163,7 @@ def piecewise_residual(v, v_c, v_s):
 def test_residual_velocity_branches(v):
     v_c, v_s = 0.5, 0.8
     out = residual_velocity(torch.tensor([v], dtype=torch.float64), v_c, v_s).item()
-    assert out == pytest.approx(piecewise_residual(v, v_c, v_s), abs=1e-15)
+    assert out == pytest.approx(piecewise_residual(v, v_c, v_s), abs=rounding(v, v_s))
 
 
 def test_residual_velocity_vectorised_and_equal_levels():
@@ -172,7 +172,7 @@ def test_residual_velocity_vectorised_and_equal_levels():
     for v_c, v_s in [(0.5, 0.8), (0.6, 0.6), (0.0, 0.4)]:
         out = residual_velocity(torch.as_tensor(v), v_c, v_s).numpy()
         ref = np.vectorize(piecewise_residual)(v, v_c, v_s)
-        np.testing.assert_allclose(out, ref, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(out, ref, rtol=0, atol=rounding(v))
 
 
 def free_disk_loop(integrator, coulomb=0.0015, stiction=0.002, gain=1.0):
@@ -219,7 +219,7 @@ def test_free_disk_sticks_slides_and_decelerates_at_coulomb_level(integrator):
     assert traj.status == ["ok"]
     # at rest under 0.9 f_s: the position is constant to machine precision (free: 0.5 * 0.9 f_s/J t^2 = 22 mrad)
     rest = tn < 0.5
-    assert np.max(np.abs(y[rest])) < 1e-15
+    assert np.max(np.abs(y[rest])) <= rounding(theta)  # to rounding of the motion it would have
     np.testing.assert_allclose(u[rest], 0.9 * f_s / K_VT, rtol=1e-12)
     # sliding (accelerating, then decelerating at f_c / J): the closed form at every sample
     slide = (tn >= 0.5) & (tn < t_s - 2 * DT)
@@ -233,7 +233,7 @@ def test_free_disk_sticks_slides_and_decelerates_at_coulomb_level(integrator):
     stopped = tn > t_s + 2 * DT
     assert np.abs(y[stopped] - th_s).max() < 10 * f_s * DT**2 / J
     # and stays there, also under -0.9 f_s, to machine precision
-    assert np.ptp(y[stopped]) < 1e-15
+    assert np.ptp(y[stopped]) <= rounding(th_s)
     late = tn > t_s + 0.3
     np.testing.assert_allclose(u[late], -0.9 * f_s / K_VT - gain * (y[late] - th_s), rtol=1e-9)
     assert np.abs(u[late] + 0.9 * f_s / K_VT).max() < gain * 10 * f_s * DT**2 / J
@@ -250,7 +250,7 @@ def test_disk_in_chain_at_rest_below_static_level_stays_at_rest():
     torque = K_VT * sig["u"]
     assert np.max(np.abs(torque)) < 0.002
     assert np.max(np.abs(torque)) > 0.5 * 0.002  # not a trivial zero input
-    assert np.max(np.abs(sig["y"])) < 1e-15
+    assert np.max(np.abs(sig["y"])) <= rounding(step)
     # a larger step exceeds the static level and moves it
     sig2, _ = run(loop, t, torch.full_like(t, 4 * step))
     assert np.max(np.abs(sig2["y"])) > 1e-3

@@ -26,7 +26,7 @@ from nnaug.sim.driver import Schedule
 from nnaug.sinks import tensorboard as tblog
 from nnaug.sinks.tensorboard import SCALARS, WEIGHTS
 
-from helpers import grid, hydra_compose, make_loop, square_wave
+from helpers import grid, hydra_compose, make_loop, rounding, square_wave
 
 W_TAG = WEIGHTS.format("W")
 
@@ -93,7 +93,7 @@ def assert_histograms_match(events, snapshots, steps):
         h = event.histogram_value
         assert h.num == w.size
         assert (h.min, h.max) == (w.min(), w.max())
-        assert h.sum == pytest.approx(w.sum(), rel=1e-12, abs=1e-15)
+        assert h.sum == pytest.approx(w.sum(), rel=1e-12, abs=w.size * rounding(w))
         assert h.sum_squares == pytest.approx(w @ w, rel=1e-12, abs=1e-30)
         assert sum(h.bucket) == w.size and len(h.bucket) == tblog.BINS + 1 and h.bucket[0] == 0
 

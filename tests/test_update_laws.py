@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 
 from nnaug.update_laws import EModification, Projection, SigmaModification
 
-from helpers import naive_projection_step
+from helpers import naive_projection_step, rounding
 
 DT = 1e-3
 
@@ -238,7 +238,7 @@ def test_euler_variants_one_step():
             G, S, Y = (column(v)(p.dim()) for v in (g, sigma, y[:, 0]))
             leak = S if cls is SigmaModification else S * np.abs(Y)
             ref = (1 - G * leak * dt) * p.numpy() - G * dt * Y * r.numpy()
-            np.testing.assert_allclose(q.numpy(), ref, rtol=1e-13, atol=1e-15)
+            np.testing.assert_allclose(q.numpy(), ref, rtol=1e-13, atol=rounding(ref))
     a, c = coefficients(stacked(SigmaModification, gamma=gamma, sigma=sigma, integrator="euler"), dt)
     np.testing.assert_allclose(a[:, 0], 1 - np.multiply(gamma, sigma) * dt, rtol=1e-14)
     np.testing.assert_allclose(c[:, 0], np.multiply(gamma, dt), rtol=1e-14)
@@ -335,7 +335,7 @@ def test_projection_is_plain_gradient_inside_inner_ball(eps):
         plain = p - g * DT * y.view(-1, *[1] * (p.dim() - 1)) * rg
         stays = norms(plain)[0] <= bound
         assert stays.mean() > 0.9
-        np.testing.assert_allclose(q.numpy()[stays], plain.numpy()[stays], rtol=1e-15, atol=1e-16)
+        np.testing.assert_allclose(q.numpy()[stays], plain.numpy()[stays], rtol=1e-15, atol=rounding(plain.numpy()))
 
 
 def test_projection_step_equals_direct_reimplementation():
