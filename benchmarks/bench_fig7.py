@@ -4,11 +4,13 @@
 
 Prints one JSON line per figure. The start-up (``fig7_startup``) is the command's time to its first simulated
 sample, measured as the whole command with a run of one sample and no outputs but metrics.json (imports,
-configuration, validation, design checks, building and loading the loop).
+configuration, validation, design checks, building and loading the loop); the first run
+(``fig7_first_run``) is the whole command with an empty kernel cache, the native kernel's compilation included.
 """
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -18,6 +20,23 @@ import time
 from nnaug.run.pipeline import torch_threads
 
 from common import build, window
+
+#: the overrides that leave only the start-up of the command: one sample, no baseline, no plots or TensorBoard
+STARTUP = ["sim.t_final=0.001", "baseline=false", "~sinks.plots", "~sinks.tensorboard"]
+
+
+def command_walls(extra: list[str], repeat: int, fresh_cache: bool = False) -> list[float]:
+    """Wall times of ``nnaug experiment=fig7 *extra``, each into a fresh directory; with ``fresh_cache``, each with
+    an empty ``$NNAUG_CACHE_DIR`` (the native kernel compiled in the run, as on a machine's first run)."""
+    walls = []
+    for _ in range(repeat):
+        with tempfile.TemporaryDirectory() as tmp:
+            env = {**os.environ, "NNAUG_CACHE_DIR": os.path.join(tmp, "cache")} if fresh_cache else None
+            start = time.perf_counter()
+            subprocess.run(["nnaug", "experiment=fig7", *extra, f"hydra.run.dir={tmp}/run"], check=True,
+                           stdout=subprocess.DEVNULL, env=env)
+            walls.append(time.perf_counter() - start)
+    return walls
 
 
 def main() -> None:
@@ -41,27 +60,12 @@ def main() -> None:
                               "loop_s_median": statistics.median(walls), "loop_s_min": min(walls),
                               "loop_s_first": walls[0], "us_per_step": 1e6 * statistics.median(walls) / steps}))
     if not args.no_command:
-        for bench, extra in (("fig7_command", []), ("fig7_startup", STARTUP)):
-            walls = command_walls(extra, args.repeat)
+        for bench, extra, fresh in (("fig7_command", [], False), ("fig7_startup", STARTUP, False),
+                                    ("fig7_first_run", [], True)):
+            walls = command_walls(extra, args.repeat, fresh)
             print(json.dumps({"bench": bench, "command": " ".join(["nnaug", "experiment=fig7", *extra]),
                               "wall_s_median": statistics.median(walls), "wall_s_min": min(walls),
                               "python": sys.version.split()[0]}))
-
-
-#: the overrides that leave only the start-up of the command: one sample, no baseline, no plots or TensorBoard
-STARTUP = ["sim.t_final=0.001", "baseline=false", "~sinks.plots", "~sinks.tensorboard"]
-
-
-def command_walls(extra: list[str], repeat: int) -> list[float]:
-    """Wall times of ``nnaug experiment=fig7 *extra``, each into a fresh directory."""
-    walls = []
-    for _ in range(repeat):
-        with tempfile.TemporaryDirectory() as tmp:
-            start = time.perf_counter()
-            subprocess.run(["nnaug", "experiment=fig7", *extra, f"hydra.run.dir={tmp}"], check=True,
-                           stdout=subprocess.DEVNULL)
-            walls.append(time.perf_counter() - start)
-    return walls
 
 
 if __name__ == "__main__":

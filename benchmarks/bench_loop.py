@@ -5,8 +5,8 @@
 
     python benchmarks/bench_loop.py --batch 1024 --steps 2000 --t0 14 --profile 12   # where the time goes
 
-Each measurement prints one JSON line: batch, steps, dtype, device, wall_s (the median of ``--repeat``
-runs; ``wall_s_first`` the first, which builds or loads the native kernel), config_steps_per_s
+Each measurement prints one JSON line: batch, steps, dtype, device, wall_s (the median of the ``--repeat``
+runs after the first, which is ``wall_s_first``; the first alone when there is one), config_steps_per_s
 (members x samples per second of loop time) and peak_rss_mb. ``--table`` runs every point in a
 fresh process so that peak memory is that point's own. Members differ in their adaptation gain
 (``--vary gamma``), their RBF centres (``--vary seed``), or not at all.
@@ -56,7 +56,7 @@ def measure(batch: int, steps: int, dtype: str, device: str, vary: str, record_e
 
     with torch_threads(p.c, batch, runs_native(sim)):
         runs = [run() for _ in range(repeat)]
-        traj, wall = runs[0][0], statistics.median(w for _, w in runs)
+        traj, wall = runs[0][0], statistics.median(w for _, w in runs[1:] or runs)
         out = {"bench": "loop", "batch": batch, "steps": len(schedule.t), "dtype": dtype, "device": device,
                "vary": vary, "record_every": record_every, "weights_every": weights_every, "engine": engine, "t0": t0,
                "wall_s": round(wall, 4), "wall_s_first": round(runs[0][1], 4),
@@ -114,7 +114,7 @@ def main() -> None:
     parser.add_argument("--profile", type=int, default=0, metavar="N", help="profile: print the N costliest ops")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: as a run of this batch has them)")
     parser.add_argument("--weights-every", type=int, default=0, help="snapshot the adapted parameters every N samples")
-    parser.add_argument("--repeat", type=int, default=1, help="runs of the window; wall_s is their median")
+    parser.add_argument("--repeat", type=int, default=1, help="runs of the window; wall_s: the median after the first")
     args = parser.parse_args()
     if not args.table:
         for line in measure(args.batch, args.steps, args.dtype, args.device, args.vary, args.record_every,

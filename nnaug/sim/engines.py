@@ -37,30 +37,36 @@ def _script(stepper):
         return stepper
 
 
-def runs_native(sim) -> bool:
-    """Whether the native kernel runs the loop of the simulator ``sim``: ``sim.engine=native``, blocks the kernel
-    has, on the CPU, and the kernel built (or loaded from the cache) now, which leaves the build out of the loop
-    time; a build that fails is left for the run, which then says why and runs on torch."""
+def _why_not_native(sim) -> str | None:
+    """Why the native kernel cannot run the loop of the simulator ``sim`` (None: it can), the kernel built or
+    loaded from the cache meanwhile (cached for the process)."""
     from nnaug.sim import native
 
-    if sim.engine != "native" or native.unsupported(sim.stepper, sim.b_nu.device) is not None:
-        return False
-    try:
-        native.library(native.sizes(sim))
-    except (RuntimeError, OSError):
-        return False
-    return True
+    reason = native.unsupported(sim.stepper, sim.b_nu.device)
+    if reason is None:
+        try:
+            native.library(native.sizes(sim))
+        except (RuntimeError, OSError) as err:  # no compiler, a failed build, a cache it cannot write
+            reason = str(err)
+    return reason
+
+
+def runs_native(sim) -> bool:
+    """Whether the native kernel runs the loop of the simulator ``sim`` (``sim.engine=native`` and
+    :func:`_why_not_native` has no reason); called when ``sim`` is built, it leaves the kernel's build out of the
+    first run's loop time."""
+    return sim.engine == "native" and _why_not_native(sim) is None
 
 
 def _native(stepper, run):
     """The native stepper for the run, or None (with a one-line warning saying why) when it cannot run it."""
     from nnaug.sim import native
 
-    reason = native.unsupported(stepper, run.H.device)
+    reason = _why_not_native(run.sim)
     if reason is None:
         try:
             return native.NativeStepper(stepper, run)
-        except (RuntimeError, OSError) as err:  # no compiler, a failed build, a cache it cannot write
+        except RuntimeError as err:  # a kernel built for other sizes
             reason = str(err)
     log.warning("sim.engine=native: running on torch instead: the native kernel cannot run this loop (%s)", reason)
     return None
