@@ -49,12 +49,17 @@ def _say(program: str, message: str) -> None:
     print(f"{program}: {message}", file=sys.stderr)
 
 
+def _record(cfg: DictConfig) -> status.RunRecord:
+    """The record of this job's run directory (its name read even when other keys do not resolve)."""
+    hc = HydraConfig.get()
+    name = OmegaConf.select(cfg, "name", default=None, throw_on_resolution_failure=False)
+    return status.RunRecord(Path(hc.runtime.output_dir), name, f"{hc.job.name}.log")
+
+
 def run_job(cfg: DictConfig) -> None:
     """One job of ``nnaug``: the run of ``cfg`` into its run directory. A refused, diverged or interrupted run
     returns normally, so that the other runs of a sweep go on; an interrupt then ends the sweep."""
-    hc = HydraConfig.get()
-    name = OmegaConf.select(cfg, "name", default=None, throw_on_resolution_failure=False)
-    record = status.RunRecord(Path(hc.runtime.output_dir), name, f"{hc.job.name}.log")
+    record = _record(cfg)
     result = None
     with record:
         result = pipeline.run(cfg, record, _choices_and_keys(cfg))
@@ -71,9 +76,7 @@ def check_job(cfg: DictConfig) -> None:
     configuration with a section ``tune`` (``--config-name tune``) is validated as ``nnaug-tune`` validates it."""
     from nnaug.tune.problem import Problem
 
-    hc = HydraConfig.get()
-    record = status.RunRecord(Path(hc.runtime.output_dir), OmegaConf.select(cfg, "name", default=None),
-                              f"{hc.job.name}.log")
+    record = _record(cfg)
     with record:
         pipeline.write_checks(Problem(cfg).prepared if "tune" in cfg else pipeline.prepare(cfg), record)
         record.finish({"status": "ok", "checks_only": True})
@@ -86,9 +89,7 @@ def tune_job(cfg: DictConfig) -> float | None:
     Returns the tuned cost on the true loop (what a sweeper, e.g. Optuna's, minimises), None if refused."""
     from nnaug.tune import app
 
-    hc = HydraConfig.get()
-    record = status.RunRecord(Path(hc.runtime.output_dir), OmegaConf.select(cfg, "name", default=None),
-                              f"{hc.job.name}.log")
+    record = _record(cfg)
     result = None
     with record:
         result = app.run(cfg, record)

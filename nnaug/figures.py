@@ -215,5 +215,5 @@ def png(fig: Figure, dpi: int = 100) -> bytes:
     buf, out = io.BytesIO(), io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     with Image.open(buf) as img:
-        img.convert("RGB").quantize(colors=PALETTE).save(out, format="png")  # optimize=True: 3 % smaller, 6x slower
+        img.convert("RGB").quantize(colors=PALETTE).save(out, format="png")  # not optimize=True: slower
     return out.getvalue()

@@ -149,6 +149,7 @@ class Problem:
         def part(name):
             return torch.as_tensor(sig[name]).reshape(self.batch, -1)[:, window]
 
-        J, errors = objective(part("y"), part("y_nom"), part("w_norm") ** 2, self.spec["risk"], self.spec["alpha"],
+        w_sq = part("w_norm") ** 2
+        J, errors = objective(part("y"), part("y_nom"), w_sq, self.spec["risk"], self.spec["alpha"],
                               self.spec["w_penalty"])
-        return traj, Cost(J, errors, float((part("w_norm") ** 2).mean()))
+        return traj, Cost(J, errors, float(w_sq.mean()))
