@@ -12,6 +12,7 @@ import io
 import warnings
 
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
@@ -211,9 +212,11 @@ def ensemble_figure(sig: dict[str, np.ndarray], baseline: dict[str, np.ndarray],
 
 
 def png(fig: Figure, dpi: int = 100) -> bytes:
-    """``fig`` as a palette PNG."""
-    buf, out = io.BytesIO(), io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    with Image.open(buf) as img:
-        img.convert("RGB").quantize(colors=PALETTE).save(out, format="png")  # not optimize=True: slower
+    """``fig`` as a palette PNG, drawn by Agg and encoded once (not saved as RGBA and decoded again)."""
+    fig.set_dpi(dpi)
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    out = io.BytesIO()
+    img = Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
+    img.convert("RGB").quantize(colors=PALETTE).save(out, format="png")  # not optimize=True: slower
     return out.getvalue()

@@ -322,3 +322,23 @@ def test_simulate_reports_progress_to_the_end(compose_cfg, monkeypatch):
     simulate(p, simulator(p), adaptive=True)
     assert calls and calls[-1] == (500, 500)
     assert [k for k, _ in calls] == sorted(k for k, _ in calls)
+
+
+def test_png_is_matplotlibs_own_rendering_in_a_palette():
+    """figures.png draws on Agg's buffer and encodes once: the same pixels as matplotlib's savefig, quantized."""
+    from matplotlib.figure import Figure
+    from PIL import Image
+
+    t = np.linspace(0.0, 45.0, 45001)
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
+    ax.plot(t, np.sin(3 * t) * np.exp(-0.05 * t), label="y")
+    ax.set_title("a title")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=80)
+    with Image.open(buf) as img:
+        expected = np.asarray(img.convert("RGB").quantize(colors=nnaug.figures.PALETTE).convert("RGB"))
+    with Image.open(io.BytesIO(nnaug.figures.png(fig, dpi=80))) as img:
+        assert img.mode == "P" and img.size == (480, 320)
+        np.testing.assert_array_equal(np.asarray(img.convert("RGB")), expected)
