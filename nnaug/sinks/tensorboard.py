@@ -34,7 +34,7 @@ from nnaug.rules import NONNEGATIVE, POSITIVE, checked
 from nnaug.sinks import FinishedRun, Sink
 
 __all__ = ["TensorBoard", "SCALARS", "CHARTS", "WEIGHTS", "masked_crc32c", "write_events", "histograms", "layout",
-           "hparam_values", "robustness_events"]
+           "hparam_values", "robustness_events", "scalars_event"]
 
 #: logged scalars, tag -> trajectory key
 SCALARS = {"signals/y": "y", "signals/y_m": "y_m", "signals/y_c": "y_c", "signals/y_nom": "y_nom",
@@ -117,6 +117,13 @@ def _steps(t: np.ndarray, dt: float) -> list[int]:
     return np.round(np.asarray(t) / dt).astype(np.int64).tolist()
 
 
+def scalars_event(step: int, values: Mapping[str, float], wall_time: float | None = None) -> Event:
+    """One event holding every scalar of ``values`` (tag -> value) at ``step``, as one summary (``add_scalar``
+    per value writes an event each); the wall time is now unless given."""
+    return Event(wall_time=time.time() if wall_time is None else wall_time, step=step, summary=Summary(value=[
+        Summary.Value(tag=tag, simple_value=float(v)) for tag, v in values.items()]))
+
+
 def signal_events(sig: dict[str, np.ndarray], dt: float, every: float) -> list[Event]:
     """Scalars every ``every`` seconds of simulated time; the step is the sample index and the wall time the
     simulated time. All tags of one step are one summary (``add_scalar`` per value costs ~20x more).
@@ -133,9 +140,8 @@ def signal_events(sig: dict[str, np.ndarray], dt: float, every: float) -> list[E
             tags.append(_tag(tag, b, batch))
             values.append(row[idx])
     values = np.asarray(values, dtype=np.float64)
-    return [Event(wall_time=wall, step=step, summary=Summary(value=[
-        Summary.Value(tag=tag, simple_value=v) for tag, v in zip(tags, values[:, j].tolist())]))
-        for j, (step, wall) in enumerate(zip(_steps(t[idx], dt), t[idx].tolist()))]
+    return [scalars_event(step, dict(zip(tags, values[:, j].tolist())), wall)
+            for j, (step, wall) in enumerate(zip(_steps(t[idx], dt), t[idx].tolist()))]
 
 
 def histograms(w: np.ndarray, bins: int = BINS) -> list[HistogramProto | None]:
@@ -237,27 +243,25 @@ def hparam_metrics(result: dict) -> dict[str, float]:
 def hparam_events(keys: Mapping, result: dict) -> list[Event]:
     """The hparams session of the run, ``keys`` against its metrics, as torch's ``add_hparams`` writes it
     with ``run_name="."``: the experiment, session start and end summaries, and each metric as a scalar."""
-    from torch.utils.tensorboard.summary import hparams, scalar
+    from torch.utils.tensorboard.summary import hparams
 
     metrics = hparam_metrics(result)
     now = time.time()
     return [Event(wall_time=now, summary=s) for s in hparams(hparam_values(keys), metrics)] + \
-        [Event(wall_time=now, step=0, summary=scalar(k, v)) for k, v in metrics.items()]
+        [scalars_event(0, metrics, now)]
 
 
 def robustness_events(robust: dict) -> list[Event]:
     """The robustness summary of a batch (:mod:`nnaug.run.robustness`) as scalars at step 0, one summary:
     ``robustness/<phase>/<metric>/<with|without>/<median|p90|worst>`` and ``.../improved`` (SI units), and
     the counts ``robustness/diverged_with`` and ``robustness/diverged_without``."""
-    from torch.utils.tensorboard.summary import scalar
-
-    values = [scalar(f"robustness/{key}", float(robust[key])) for key in ("diverged_with", "diverged_without")]
+    values = {f"robustness/{key}": robust[key] for key in ("diverged_with", "diverged_without")}
     for phase, metrics in robust["phases"].items():
         for metric, entry in metrics.items():
-            values += [scalar(f"robustness/{phase}/{metric}/{side}/{stat}", v)
-                       for side in ("with", "without") for stat, v in entry[side].items()]
-            values.append(scalar(f"robustness/{phase}/{metric}/improved", entry["improved"]))
-    return [Event(wall_time=time.time(), step=0, summary=Summary(value=[v for s in values for v in s.value]))]
+            values.update({f"robustness/{phase}/{metric}/{side}/{stat}": v
+                           for side in ("with", "without") for stat, v in entry[side].items()})
+            values[f"robustness/{phase}/{metric}/improved"] = entry["improved"]
+    return [scalars_event(0, values)]
 
 
 def layout_event(batch: int) -> Event:

@@ -4,16 +4,14 @@ writer of :mod:`nnaug.sinks.tensorboard`."""
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 from tensorboard.compat.proto.event_pb2 import Event
-from tensorboard.compat.proto.summary_pb2 import Summary
 
 from nnaug.atomic import save_bytes
 from nnaug.run.config import config_dir
-from nnaug.sinks.tensorboard import image_events, write_events
+from nnaug.sinks.tensorboard import image_events, scalars_event, write_events
 from nnaug.tune.descent import Iterate
 from nnaug.tune.problem import with_values
 
@@ -38,11 +36,6 @@ def write_tuned(run_dir: Path, cfg: DictConfig, values: dict[str, float]) -> Pat
     return path
 
 
-def _scalars(step: int, values: dict[str, float]) -> Event:
-    return Event(wall_time=time.time(), step=step, summary=Summary(value=[
-        Summary.Value(tag=tag, simple_value=float(v)) for tag, v in values.items()]))
-
-
 def iteration_events(history: list[Iterate]) -> list[Event]:
     """One event per iterate: the smoothed cost, each member's error, the mean weight norm squared, each
     parameter and its gradient in log space, and the member-seconds simulated."""
@@ -52,7 +45,7 @@ def iteration_events(history: list[Iterate]) -> list[Event]:
         values.update({f"tune/error/member_{b}": e for b, e in enumerate(it.errors)})
         values.update({f"params/{k}": v for k, v in it.values.items()})
         values.update({f"grad_log/{k}": v for k, v in it.grad.items()})
-        out.append(_scalars(it.i, values))
+        out.append(scalars_event(it.i, values))
     return out
 
 
@@ -60,7 +53,7 @@ def write_tensorboard(run_dir: Path, history: list[Iterate], true_costs: dict[st
                       images: list[Path]) -> list[Path]:
     """``<run dir>/tb``: the iterations, the true loop's cost at the nominal and tuned values, the figures."""
     folder = run_dir / "tb"
-    events = iteration_events(history) + [_scalars(0, {f"true/J_{k}": v for k, v in true_costs.items()})]
+    events = iteration_events(history) + [scalars_event(0, {f"true/J_{k}": v for k, v in true_costs.items()})]
     out = [write_events(folder, events, "tune")]
     if images:
         out.append(write_events(folder, image_events(images, len(history)), "images"))
