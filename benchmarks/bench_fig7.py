@@ -5,7 +5,9 @@
 Prints one JSON line per figure. The start-up (``fig7_startup``) is the command's time to its first simulated
 sample, measured as the whole command with a run of one sample and no outputs but metrics.json (imports,
 configuration, validation, design checks, building and loading the loop); the first run
-(``fig7_first_run``) is the whole command with an empty kernel cache, the native kernel's compilation included.
+(``fig7_first_run``) is the whole command with an empty kernel cache, the native kernel's compilation included;
+the import floor (``import_floor``) is a fresh interpreter importing only the libraries a run needs before its first
+sample (torch, python-control, Hydra), the least any such command can take.
 """
 
 import argparse
@@ -39,6 +41,20 @@ def command_walls(extra: list[str], repeat: int, fresh_cache: bool = False) -> l
     return walls
 
 
+#: the libraries a run imports before its first sample, whatever nnaug does: the floor of its start-up
+FLOOR = "import torch, control, hydra"
+
+
+def import_walls(repeat: int) -> list[float]:
+    """Wall times of a fresh interpreter importing :data:`FLOOR`."""
+    walls = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-c", FLOOR], check=True)
+        walls.append(time.perf_counter() - start)
+    return walls
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeat", type=int, default=3)
@@ -66,6 +82,9 @@ def main() -> None:
             print(json.dumps({"bench": bench, "command": " ".join(["nnaug", "experiment=fig7", *extra]),
                               "wall_s_median": statistics.median(walls), "wall_s_min": min(walls),
                               "python": sys.version.split()[0]}))
+        walls = import_walls(args.repeat)
+        print(json.dumps({"bench": "import_floor", "command": f"python -c '{FLOOR}'",
+                          "wall_s_median": statistics.median(walls), "wall_s_min": min(walls)}))
 
 
 if __name__ == "__main__":
