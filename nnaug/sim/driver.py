@@ -24,7 +24,7 @@ from nnaug.sim.fuse import MODES, FusedSystem, fuse
 from nnaug.sim.stepper import Stepper
 from nnaug.sim.trajectory import Trajectory, derived_signals
 
-__all__ = ["Schedule", "Simulator", "stack_friction"]
+__all__ = ["Schedule", "ModeRuns", "Simulator", "row_product", "stack_friction"]
 
 #: most samples of a chunk, between two rounds of bookkeeping (recording, divergence, progress, stop)
 CHUNK = 4096
@@ -74,9 +74,31 @@ class Schedule:
         return self.linear_on.long().cpu() * 2 + self.adaptive_on.long().cpu()
 
 
-def _changes(mode: torch.Tensor) -> list[int]:
-    """The samples at which the mode (T,) changes, 0 first."""
-    return [0, *(torch.nonzero(mode[1:] != mode[:-1]).flatten() + 1).tolist()]
+@dataclass(frozen=True)
+class ModeRuns:
+    """The runs of samples in one mode of a schedule: the sample each starts at (0 first) and its mode."""
+
+    starts: list[int]
+    modes: list[int]
+
+    @classmethod
+    def of(cls, schedule: Schedule) -> ModeRuns:
+        mode = schedule.modes()
+        starts = [0, *(torch.nonzero(mode[1:] != mode[:-1]).flatten() + 1).tolist()]
+        return cls(starts, [int(mode[k]) for k in starts])
+
+    def mode(self, k: int) -> int:
+        """The schedule mode of sample ``k`` (``2 linear_on + adaptive_on``)."""
+        return self.modes[bisect.bisect_right(self.starts, k) - 1]
+
+    def switch_ons(self) -> list[int]:
+        """The samples at which a run with the adaptive element on starts."""
+        return [k for k, m in zip(self.starts, self.modes) if m & 1]
+
+
+def row_product(x: torch.Tensor, M: torch.Tensor) -> torch.Tensor:
+    """Each member's row of ``x`` (B, n) times ``M``: one matrix (n, m) for all, or one a member (B, n, m)."""
+    return x @ M if M.dim() == 2 else torch.bmm(x.unsqueeze(1), M).squeeze(1)
 
 
 def _segments(changes: list[int], k0: int, k1: int):
@@ -218,10 +240,8 @@ class _Run:
         n_w = approximator.n_basis
         self.C = max(1, min(CHUNK, CHUNK_ELEMENTS // (batch * n_w)) // record_every) * record_every
         self.ext = schedule.exogenous(dtype, device)
-        modes = schedule.modes()
-        self.changes = _changes(modes)
-        self.run_modes = [int(modes[k]) for k in self.changes]  # the mode of each run of samples
-        self.switch_ons = [k for k, m in zip(self.changes, self.run_modes) if m & 1]
+        self.runs = ModeRuns.of(schedule)
+        self.switch_ons = self.runs.switch_ons()
         self.M = sim.matrices()
         self.H = torch.zeros(self.L + self.C, batch, layout.width, dtype=dtype, device=device)
         self.line = DelayLine(sim.entries, sim.signals, batch, dtype, device)
@@ -252,28 +272,25 @@ class _Run:
     def realign(self, row: int) -> None:
         """Realign the model and compensator states of history row ``row`` (switch-on of the element)."""
         Xv, R = self.H[row, :, self.sim.layout.spans()["Xv"]], self.sim.R
-        Xv.copy_(Xv @ R if R.dim() == 2 else torch.bmm(Xv.unsqueeze(1), R).squeeze(1))
+        Xv.copy_(row_product(Xv, R))
         for z in self.zf:
             z.zero_()
-
-    def mode(self, k: int) -> int:
-        """The schedule mode of sample ``k``."""
-        return self.run_modes[bisect.bisect_right(self.changes, k) - 1]
 
     def chunk(self, stepper, k0: int, n: int) -> None:
         """Samples ``k0 .. k0 + n - 1``, recorded."""
         L, every = self.L, self.record_every
         self.H[L - 1:L - 1 + n, :, :self.sim.layout.n_e] = self.ext[k0:k0 + n]
         self.adaptive_rows = []
-        for s0, s1 in _segments(self.changes, k0, k0 + n):
-            on = bool(self.mode(s0) & 1)
+        for s0, s1 in _segments(self.runs.starts, k0, k0 + n):
+            mode = self.runs.mode(s0)
+            on = bool(mode & 1)
             if on:
                 self.adaptive_rows.append(slice(L + s0 - k0, L + s1 - k0))
-            if on and self.sim.realign and s0 > 0 and not self.mode(s0 - 1) & 1:
+            if on and self.sim.realign and s0 > 0 and not self.runs.mode(s0 - 1) & 1:
                 self.realign(L - 1 + s0 - k0)
             push_from = s0 if on else _push_from(self.switch_ons, s0, self.line.reach, self.T)
-            self.params, self.zf = stepper(s0, s1 - s0, L + s0 - k0, on, push_from, self.M[self.mode(s0)], self.params,
-                                           self.zf, self.sim.b_nu, self.sim.b_d)
+            self.params, self.zf = stepper(s0, s1 - s0, L + s0 - k0, on, push_from, self.M[mode], self.params, self.zf,
+                                           self.sim.b_nu, self.sim.b_d)
             if not on:  # frozen weights, not written by the stepper: into the rows recorded
                 self.W_hist[L + s0 - k0 + -s0 % every:L + s1 - k0:every] = self.params[0]
         r0, r1 = k0 // every, (k0 + n - 1) // every + 1

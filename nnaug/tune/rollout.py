@@ -19,7 +19,6 @@ surrogates of :mod:`nnaug.tune.surrogate`.
 
 from __future__ import annotations
 
-import bisect
 from collections import deque
 from dataclasses import dataclass
 
@@ -27,7 +26,7 @@ import torch
 
 from nnaug.approximators import GaussianRBF, output_layer
 from nnaug.rules import ConfigError
-from nnaug.sim.driver import Schedule, Simulator, _changes
+from nnaug.sim.driver import ModeRuns, Schedule, Simulator, row_product
 from nnaug.tune.surrogate import smooth_clamp, smooth_friction
 from nnaug.update_laws import SigmaModification, sigma_mod_coefficients
 
@@ -89,9 +88,7 @@ class Rollout:
         self.sim, self.batch, self.dt = sim, batch, sim.dt
         dtype, device = sim.b_nu.dtype, sim.b_nu.device
         self.ext = schedule.exogenous(dtype, device)
-        modes = schedule.modes()
-        self.changes = _changes(modes)
-        self.run_modes = [int(modes[k]) for k in self.changes]
+        self.runs = ModeRuns.of(schedule)
         self.M = sim.matrices()
         layout = sim.layout
         out = {name: layout.column(name) - layout.n_e for name in ("y", "y_nom", "y_ad", "u_lin")}
@@ -109,10 +106,6 @@ class Rollout:
         for i, (name, lag, scale) in enumerate(sim.entries):
             S[self.lags.index(lag) * len(sim.signals) + sim.signals.index(name), i] = 1.0 / scale
         self.S = S
-
-    def mode(self, k: int) -> int:
-        """The schedule mode of sample ``k`` (``2 linear_on + adaptive_on``)."""
-        return self.run_modes[bisect.bisect_right(self.changes, k) - 1]
 
     def initial(self) -> LoopState:
         """The loop at rest before sample 0, the weights at their initial values."""
@@ -133,13 +126,7 @@ class Rollout:
         return torch.cat(parts, 1) @ self.S
 
     def _linear(self, xv: torch.Tensor, k: int, M: torch.Tensor) -> torch.Tensor:
-        inp = torch.cat([self.ext[k].expand(self.batch, -1), xv], 1)
-        return inp @ M if M.dim() == 2 else torch.bmm(inp.unsqueeze(1), M).squeeze(1)
-
-    def _realign(self, xv: torch.Tensor) -> torch.Tensor:
-        """``[x | v+]`` realigned at a switch-on of the element (the driver's ``R``)."""
-        R = self.sim.R
-        return xv @ R if R.dim() == 2 else torch.bmm(xv.unsqueeze(1), R).squeeze(1)
+        return row_product(torch.cat([self.ext[k].expand(self.batch, -1), xv], 1), M)
 
     def _act(self, xv: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """The actuator's deficit :math:`(g(u) - u) b_d` and friction :math:`v \\mapsto v^+` on ``[x | v]``."""
@@ -163,10 +150,10 @@ class Rollout:
         xv, history, W, zf, on_before = s.xv, deque(s.history, maxlen=s.history.maxlen), s.W, s.zf, s.adaptive
         ys, noms, w_sq = [], [], []
         for k in range(s.k, k1):
-            mode = self.mode(k)
+            mode = self.runs.mode(k)
             on = bool(mode & 1)
             if on and not on_before and k > 0 and sim.realign:
-                xv, zf = self._realign(xv), torch.zeros_like(zf)
+                xv, zf = row_product(xv, sim.R), torch.zeros_like(zf)  # realigned at a switch-on
             out = self._linear(xv, k, self.M[mode])
             xv = out[:, :self.n_xv]
             history.append(out[:, self.n_xv:self.n_xv + self.n_f])
