@@ -12,6 +12,7 @@ The members of a batch differ in their adaptation gain Γ, spread as ``benchmark
 """
 
 import argparse
+import itertools
 import json
 import math
 import resource
@@ -153,6 +154,15 @@ def switch_ons(adaptive_on: np.ndarray) -> np.ndarray:
     out = np.zeros_like(on)
     out[1:] = on[1:] & ~on[:-1]
     return out
+
+
+def segments(linear_on: np.ndarray, adaptive_on: np.ndarray, every: int) -> tuple[tuple[int, int, bool, bool], ...]:
+    """The runs ``(k0, k1, linear, adaptive)`` of samples in one mode of the schedule, whole groups of ``every``."""
+    mode = 2 * np.asarray(linear_on, int) + np.asarray(adaptive_on, int)
+    bounds = [0, *(np.flatnonzero(np.diff(mode)) + 1).tolist(), len(mode)]
+    if any(b % every for b in bounds[1:-1]):
+        raise ValueError(f"record_every={every}: the schedule switches within a group of samples")
+    return tuple((k0, k1, bool(mode[k0] & 2), bool(mode[k0] & 1)) for k0, k1 in itertools.pairwise(bounds))
 
 
 def sigma_mod_coefficients(gamma, dtype=np.float64) -> tuple[np.ndarray, np.ndarray]:

@@ -14,7 +14,6 @@ so each run of samples in one mode of the schedule is a scan of its own, with or
 XLA chooses its own threads (``--threads`` does not apply).
 """
 
-import itertools
 from functools import partial
 
 import jax
@@ -23,7 +22,7 @@ import numpy as np
 from jax import lax
 
 import fig7_setup as setup
-from fig7_setup import D_LAG, I_V, I_Y, N_PLANT, N_U, N_Y, RING_U, RING_Y, SIGNALS
+from fig7_setup import D_LAG, I_V, I_Y, N_PLANT, N_U, N_Y, RING_U, RING_Y, SIGNALS, segments
 
 jax.config.update("jax_enable_x64", True)  # float64 runs; float32 arrays stay float32
 
@@ -84,15 +83,6 @@ def _realign(s: dict) -> dict:
     y = s["x"][:, I_Y]
     return {**s, "x_m": jnp.stack([y, jnp.zeros_like(y)], 1), "x_dc": jnp.zeros_like(s["x_dc"]),
             "x_ad": jnp.zeros_like(s["x_ad"]), "z_f": jnp.zeros_like(s["z_f"])}
-
-
-def segments(linear_on: np.ndarray, adaptive_on: np.ndarray, every: int) -> tuple[tuple[int, int, bool, bool], ...]:
-    """The runs ``(k0, k1, linear, adaptive)`` of samples in one mode of the schedule, whole groups of ``every``."""
-    mode = 2 * np.asarray(linear_on, int) + np.asarray(adaptive_on, int)
-    bounds = [0, *(np.flatnonzero(np.diff(mode)) + 1).tolist(), len(mode)]
-    if any(b % every for b in bounds[1:-1]):
-        raise ValueError(f"record_every={every}: the schedule switches within a group of samples")
-    return tuple((k0, k1, bool(mode[k0] & 2), bool(mode[k0] & 1)) for k0, k1 in itertools.pairwise(bounds))
 
 
 def _scan_mode(p, a, c, s, inputs, linear: bool, adaptive: bool, every: int):
