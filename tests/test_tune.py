@@ -3,6 +3,7 @@ what nnaug runs on the true plant, and bad tune keys are refused in one line. Sh
 
 from __future__ import annotations
 
+import itertools
 import math
 import subprocess
 
@@ -175,3 +176,58 @@ def test_every_iterate_passes_the_checks_or_the_descent_stops_at_the_last_that_d
     assert all(g < 150.0 for g in gammas) and gammas == sorted(gammas) and gammas[-1] > 140.0
     assert stopped.startswith("no admissible step") and "SPR" in stopped
     assert max(it.steps_back for it in history) <= STEPS_BACK
+
+
+class _Cliff(_Bowl):
+    """A cost that falls slowly with gamma (J = 1 - 1e-4 log gamma, every design admissible) and rises by a
+    factor ``1 + rise`` from gamma = 150 on: a jump of the loop's response."""
+
+    def __init__(self, rise: float):
+        self.rise = rise
+
+    def cost(self, values):
+        from nnaug.tune.problem import Cost
+
+        gamma = values["update_law.gamma"]
+        J = (1.0 - 1e-4 * torch.log(gamma)) * (1.0 + self.rise if float(gamma) >= 150.0 else 1.0)
+        return Cost(J, J.detach().reshape(1), 0.0)
+
+    def admissible(self, values):
+        return None
+
+
+@pytest.mark.parametrize("factor, crosses", [(0.5, True), (2.0, False)])
+def test_a_rise_of_the_cost_beyond_jump_is_stepped_back(factor, crosses):
+    """A rise of the smoothed cost of half of descent.JUMP is a step like any other; one of twice JUMP is never
+    taken: the descent steps back below the cliff and stops there."""
+    from nnaug.tune.descent import JUMP, descend
+
+    history, stopped = descend(_Cliff(factor * JUMP))
+    gammas = [it.values["update_law.gamma"] for it in history]
+    assert (max(gammas) >= 150.0) == crosses
+    if not crosses:
+        assert gammas[-1] > 145.0 and stopped.startswith("the smoothed loop's cost rises on every step")
+    assert all(b.J <= a.J * (1 + JUMP) for a, b in itertools.pairwise(history))
+
+
+def test_a_gradient_longer_than_clip_times_the_median_is_clipped_to_that_length():
+    from nnaug.tune.descent import CLIP, _clip
+
+    norms = [1.0, 2.0, 4.0]  # median 2
+    long = torch.tensor([30.0, 40.0], dtype=torch.float64)  # length 50
+    _clip(long, norms)
+    torch.testing.assert_close(long, torch.tensor([0.6, 0.8], dtype=torch.float64) * CLIP * 2.0)
+    short = torch.tensor([3.0, 4.0], dtype=torch.float64)  # length 5 < CLIP * 2
+    _clip(short, norms)
+    torch.testing.assert_close(short, torch.tensor([3.0, 4.0], dtype=torch.float64), rtol=0, atol=0)
+
+
+def test_on_the_default_problem_the_smoothed_cost_is_the_true_loops():
+    """docs/tuning.md: at the nominal values of configs/tune.yaml the smoothed loop's cost is the true loop's
+    (friction and saturation as they are) to 0.1 %."""
+    with hydra_compose([], config_name="tune") as cfg:
+        problem = Problem(cfg)
+    smoothed = problem.cost({k: torch.tensor(v, dtype=problem.dtype) for k, v in problem.nominal.items()})
+    _, true = problem.evaluate(problem.nominal)
+    assert float(smoothed.J) == pytest.approx(float(true.J), rel=1e-3)
+    assert float(smoothed.J) != float(true.J)  # the surrogate is not the true law
