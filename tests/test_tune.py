@@ -231,3 +231,26 @@ def test_on_the_default_problem_the_smoothed_cost_is_the_true_loops():
     _, true = problem.evaluate(problem.nominal)
     assert float(smoothed.J) == pytest.approx(float(true.J), rel=1e-3)
     assert float(smoothed.J) != float(true.J)  # the surrogate is not the true law
+
+
+def test_when_no_iterate_beats_the_nominal_values_they_are_the_tuned_ones(tmp_path, monkeypatch):
+    """Iterate 0 (the nominal values as exp(log p), rounded) the best: tuned.yaml holds the nominal values
+    exactly, and the true loop runs once for both."""
+    from nnaug.tune.descent import Iterate
+
+    evaluated = []
+    evaluate = Problem.evaluate
+    monkeypatch.setattr(Problem, "evaluate", lambda self, values: evaluated.append(values) or evaluate(self, values))
+
+    def descend(problem, stop=None):
+        rounded = {k: v * (1 + 2 ** -52) for k, v in problem.nominal.items()}
+        worse = {k: 2 * v for k, v in problem.nominal.items()}
+        return [Iterate(0, rounded, 1.0, [1.0, 1.0], 0.0), Iterate(1, worse, 2.0, [2.0, 2.0], 0.0)], None
+
+    monkeypatch.setattr(app, "descend", descend)
+    with hydra_compose(SHORT, config_name="tune") as cfg:
+        with RunRecord(tmp_path, "fig7") as record:
+            result = app.run(cfg, record)
+    assert result["tuned_values"] == result["nominal_values"] and evaluated == [result["nominal_values"]]
+    assert result["true_loop"]["tuned"] == result["true_loop"]["nominal"] and result["best_iterate"] == 0
+    assert result["member_seconds"]["evaluation"] == pytest.approx(2 * 1.0)  # one run of 2 members, 1 s

@@ -36,9 +36,10 @@ def run(cfg: DictConfig, record: RunRecord) -> dict:
     with pipeline.torch_threads(problem.prepared.c, problem.batch):
         history, stopped = descend(problem, stop=record.stop)
     best = min(history, key=lambda it: it.J) if history else None
-    tuned_values = best.values if best is not None else problem.nominal
+    moved = best is not None and best.i > 0  # iterate 0 is the nominal values (as exp(log p), rounded)
+    tuned_values = best.values if moved else problem.nominal
     nominal_traj, nominal = problem.evaluate(problem.nominal)
-    tuned_traj, tuned = (nominal_traj, nominal) if best is None else problem.evaluate(tuned_values)
+    tuned_traj, tuned = problem.evaluate(tuned_values) if moved else (nominal_traj, nominal)
     name, run_dir = problem.prepared.c["name"], record.run_dir
     files = [write_tuned(run_dir, problem.cfg, tuned_values)]
     if problem.spec["plots"]:
@@ -56,7 +57,7 @@ def run(cfg: DictConfig, record: RunRecord) -> dict:
               "nominal_values": problem.nominal, "tuned_values": tuned_values, "best_iterate": best.i if best else None,
               "stopped": stopped, "true_loop": {"nominal": _cost(nominal), "tuned": _cost(tuned)},
               "member_seconds": {"tuning": history[-1].member_seconds if history else problem.member_seconds_prefix,
-                                 "evaluation": (1 + (best is not None)) * problem.batch * problem.t1},
+                                 "evaluation": (1 + moved) * problem.batch * problem.t1},
               "iterates": [asdict(it) for it in history], "files": [str(f.relative_to(run_dir)) for f in files]}
     record.finish(result)
     return result
