@@ -149,3 +149,18 @@ def test_a_kernel_that_cannot_be_built_goes_to_torch_with_one_line(cause, tmp_pa
     assert traj.status == ["ok"]
     for name in SIGNALS:
         np.testing.assert_allclose(sig[name], ref[name], rtol=1e-12, atol=rounding(ref[name]), err_msg=name)
+
+
+def test_a_torch_without_torchscript_runs_the_loop_eager_with_one_line(monkeypatch, caplog):
+    """TorchScript is deprecated upstream: on a torch whose ``torch.jit`` has no ``script`` nor fusion strategy,
+    ``sim.engine=torchscript`` still runs, eager, with one warning line, and gives eager's trajectory."""
+    t, y_c, V_d, on = scenario(0.6)
+    ref, _ = run(make_loop(engine="eager"), t, y_c, V_d, adaptive=on)
+    monkeypatch.delattr(torch.jit, "set_fusion_strategy")
+    monkeypatch.delattr(torch.jit, "script")
+    with caplog.at_level(logging.WARNING, logger="nnaug.sim.engines"):
+        sig, traj = run(make_loop(engine="torchscript"), t, y_c, V_d, adaptive=on)
+    lines = [r.getMessage() for r in caplog.records if "uncompiled" in r.getMessage()]
+    assert len(lines) == 1 and "\n" not in lines[0] and traj.status == ["ok"]
+    for name in SIGNALS:
+        np.testing.assert_array_equal(sig[name], ref[name], err_msg=name)

@@ -19,7 +19,10 @@ ENGINES = ("native", "torchscript", "eager")
 
 
 def _set_fusion_strategy(strategy: list[tuple[str, int]]) -> list[tuple[str, int]]:
-    """TorchScript's fusion strategy (deprecated upstream with TorchScript); returns the previous one."""
+    """TorchScript's fusion strategy (deprecated upstream with TorchScript); returns the previous one (on a torch
+    without TorchScript, nothing to set: the loop then runs eager, :func:`_script`)."""
+    if not hasattr(torch.jit, "set_fusion_strategy"):
+        return strategy
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         return torch.jit.set_fusion_strategy(strategy)
