@@ -103,9 +103,14 @@ template <typename T> struct Segment {
     // the exogenous inputs e(k) (T, 1 or B, n_e): sample and member strides
     const T *ext;
     int64_t ext_sample, ext_member;
-    // rows written to H and W_hist: every record_every-th sample's (and the last); divergence: the first
-    // sample of each member with a state or |W| beyond bound, or an output not finite, -1 for none
+    // every record_every-th sample: its recorded columns rec_cols (n_rec of the row, from n_e on) into rec
+    // (R, B, n_rec) and |W| into w_norm (R, B), row k / record_every; with rec null, its whole row into H and
+    // its W into W_hist instead (the driver records them). H and W_hist always get the segment's last. Divergence:
+    // the first sample of each member with a state or |W| beyond bound, or an output not finite, -1 for none
     int64_t record_every;
+    T *rec, *w_norm;
+    const int32_t *rec_cols;
+    int64_t n_rec;
     T bound;
     int64_t *bad;
 };
@@ -134,10 +139,18 @@ template <typename T> static inline T friction(T v, T v_c, T v_s) {
     return fabs(v) > v_s ? v - copysign(v_c, v) : T(0);
 }
 
-// 64 bytes of T: the blocks in which the products accumulate in registers (GCC's vector extension lowers
-// them to whatever SIMD the CPU has)
-template <typename T> using Vec __attribute__((vector_size(64))) = T;
-template <typename T> constexpr int64_t LANES = 64 / sizeof(T);
+// One SIMD register of T, the target's own width: the blocks in which the products accumulate in registers.
+// A generic vector wider than the target's registers is not kept in registers: GCC lowers 64-byte vectors on
+// an AVX2 core to 16-byte pieces moved through the stack, which made the loop ~7x slower on an AMD EPYC
+#if defined(__AVX512F__)
+constexpr int64_t VEC_BYTES = 64;
+#elif defined(__AVX__)
+constexpr int64_t VEC_BYTES = 32;
+#else
+constexpr int64_t VEC_BYTES = 16;
+#endif
+template <typename T> using Vec __attribute__((vector_size(VEC_BYTES))) = T;
+template <typename T> constexpr int64_t LANES = VEC_BYTES / sizeof(T);
 template <typename T> static inline int64_t padded(int64_t n) { return (n + LANES<T> - 1) / LANES<T> * LANES<T>; }
 
 template <typename T> static inline Vec<T> load(const T *p) {
@@ -361,7 +374,14 @@ template <typename T> static void member(const Segment<T> &s, int64_t b, Scratch
             if (!ok) bad = i;
         }
         memcpy(in + n_e, xv, n_xv * sizeof(T));
-        if (k % s.record_every == 0 || i == s.n - 1) {
+        const bool recorded = k % s.record_every == 0;
+        if (recorded && s.rec != nullptr) {
+            const int64_t r = k / s.record_every;
+            T *out = s.rec + (r * s.B + b) * s.n_rec;
+            for (int64_t j = 0; j < s.n_rec; ++j) out[j] = row[s.rec_cols[j] - n_e];
+            s.w_norm[r * s.B + b] = sqrt(w2);
+        }
+        if ((recorded && s.rec == nullptr) || i == s.n - 1) {
             memcpy(s.H + p * row_stride + b * width + n_e, row, n_out * sizeof(T));
             if (s.adaptive) memcpy(s.W_hist + p * s.B * nc + b * nc, W, nc * sizeof(T));
         }
@@ -667,7 +687,16 @@ template <typename T> static void block(const Segment<T> &s, int64_t b0, BlockSc
             if (!ok) w.bad[m] = i;
         }
         memcpy(in + n_e * NB, xv, n_xv * NB * sizeof(T));
-        if (k % s.record_every == 0 || i == s.n - 1)
+        const bool recorded = k % s.record_every == 0;
+        if (recorded && s.rec != nullptr) {
+            const int64_t r = k / s.record_every;
+            for (int64_t m = 0; m < nb; ++m) {
+                T *out = s.rec + (r * s.B + b0 + m) * s.n_rec;
+                for (int64_t j = 0; j < s.n_rec; ++j) out[j] = row[(s.rec_cols[j] - n_e) * NB + m];
+                s.w_norm[r * s.B + b0 + m] = sqrt(w2[m]);
+            }
+        }
+        if ((recorded && s.rec == nullptr) || i == s.n - 1)
             for (int64_t m = 0; m < nb; ++m) {
                 T *h = s.H + p * row_stride + (b0 + m) * s.width + n_e;
                 for (int64_t q = 0; q < n_out; ++q) h[q] = row[q * NB + m];
