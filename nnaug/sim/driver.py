@@ -277,8 +277,8 @@ class _Run:
             z.zero_()
 
     def chunk(self, stepper, k0: int, n: int) -> None:
-        """Samples ``k0 .. k0 + n - 1``, recorded."""
-        L, every = self.L, self.record_every
+        """Samples ``k0 .. k0 + n - 1``, recorded (by the stepper itself where it ``records``: the native kernel)."""
+        L, every, records = self.L, self.record_every, getattr(stepper, "records", False)
         self.H[L - 1:L - 1 + n, :, :self.sim.layout.n_e] = self.ext[k0:k0 + n]
         self.adaptive_rows = []
         for s0, s1 in _segments(self.runs.starts, k0, k0 + n):
@@ -291,11 +291,12 @@ class _Run:
             push_from = s0 if on else _push_from(self.switch_ons, s0, self.line.reach, self.T)
             self.params, self.zf = stepper(s0, s1 - s0, L + s0 - k0, on, push_from, self.M[mode], self.params, self.zf,
                                            self.sim.b_nu, self.sim.b_d)
-            if not on:  # frozen weights, not written by the stepper: into the rows recorded
+            if not on and not records:  # frozen weights, not written by the stepper: into the rows recorded
                 self.W_hist[L + s0 - k0 + -s0 % every:L + s1 - k0:every] = self.params[0]
-        r0, r1 = k0 // every, (k0 + n - 1) // every + 1
-        self.rec[r0:r1] = self.H[L:L + n:every].index_select(2, self.cols)
-        self.w_norm[r0:r1] = torch.linalg.vector_norm(self.W_hist[L:L + n:every], dim=2)
+        if not records:
+            r0, r1 = k0 // every, (k0 + n - 1) // every + 1
+            self.rec[r0:r1] = self.H[L:L + n:every].index_select(2, self.cols)
+            self.w_norm[r0:r1] = torch.linalg.vector_norm(self.W_hist[L:L + n:every], dim=2)
         self.params[0] = self.W_hist[0].copy_(self.params[0])
         self.H[:L] = self.H[n:L + n].clone()
         self.done = k0 + n

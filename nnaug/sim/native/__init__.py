@@ -118,7 +118,8 @@ def _segment_type(ct):
              ("spr_C", P), ("law_a", P), ("law_negc", P), ("law_gdt", P), ("law_sigma", P), ("law_stride", i64),
              ("w_max", ct), ("epsilon", ct), ("v_c", P), ("v_s", P), ("v_stride", i64), ("limit", ct),
              ("inv_D_r", ct), ("snaps", P), ("snap_every", i64), ("ext", P), ("ext_sample", i64),
-             ("ext_member", i64), ("record_every", i64), ("bound", ct),
+             ("ext_member", i64), ("record_every", i64), ("rec", P), ("w_norm", P), ("rec_cols", PI),
+             ("n_rec", i64), ("bound", ct),
              ("bad", ctypes.POINTER(i64))]
     return Segment
 
@@ -132,12 +133,16 @@ def _columns(*xs: torch.Tensor, like: torch.Tensor) -> tuple[list[torch.Tensor],
 
 
 class NativeStepper:
-    """The stepper's work on the native kernel, for one run: called as the stepper is
+    r"""The stepper's work on the native kernel, for one run: called as the stepper is
     (``(k0, n, p0, adaptive, push_from, M, params, zf, b_nu, b_d) -> (params, zf)``).
 
-    The kernel writes the history rows and weights only at the recorded samples and at the end of each call,
-    and finds divergence itself: :meth:`diverged` gives each member's first such sample since the last
-    call of it."""
+    The kernel records the recorded samples itself, their columns and :math:`\|\hat W\|` into the run's
+    ``rec`` and ``w_norm`` (:attr:`records`: the driver leaves them to it), writes the history row and weights
+    of the last sample of each call only, and finds divergence itself: :meth:`diverged` gives each member's
+    first such sample since the last call of it."""
+
+    #: the stepper writes the run's recorded signals itself
+    records = True
 
     def __init__(self, stepper, run):
         self.lib = library(sizes(run.sim))
@@ -186,6 +191,10 @@ class NativeStepper:
         s.saturates, s.limit, s.inv_D_r = int(stepper.saturates), stepper.limit, stepper.inv_D_r
         s.snaps = self._ptr(run.snap_store[0]) if run.weights_every else None
         s.snap_every, s.record_every, s.bound = run.weights_every, run.record_every, run.bound
+        cols = run.cols.to(torch.int32).contiguous()
+        self.keep.append(cols)
+        s.rec, s.w_norm, s.n_rec = self._ptr(run.rec), self._ptr(run.w_norm), len(cols)
+        s.rec_cols = ctypes.cast(cols.data_ptr(), ctypes.POINTER(ctypes.c_int32))
         ext = run.ext.contiguous()
         s.ext, s.ext_sample, s.ext_member = self._ptr(ext), ext.stride(0), ext.stride(1) if ext.shape[1] > 1 else 0
         self.bad = torch.empty(B, dtype=torch.int64)
