@@ -100,7 +100,9 @@ def library(sizes: tuple[tuple[str, int], ...]) -> ctypes.CDLL:
     return ctypes.CDLL(str(lib))
 
 
+@functools.cache
 def _segment_type(ct):
+    """The ctypes mirror of the kernel's ``Segment`` for the C type ``ct`` (made once a type)."""
     i64, i32, P = ctypes.c_int64, ctypes.c_int32, ctypes.POINTER(ct)
     PI = ctypes.POINTER(ctypes.c_int32)
 
