@@ -15,7 +15,11 @@ import pytest
 
 from helpers import console_script, rel_rms
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks" / "peers"))
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+sys.path[:0] = [str(BENCHMARKS / "peers"), str(BENCHMARKS)]
+import bench_candidates  # noqa: E402
+import torch_fig7  # noqa: E402
+
 import fig7_setup  # noqa: E402
 
 T_FINAL = 20.0
@@ -63,3 +67,16 @@ def test_peer_batch_members_follow_their_own_gain(name):
                 np.testing.assert_array_equal(batch[signal][b], single[signal][0], err_msg=signal)
             else:
                 assert rel_rms(batch[signal][b], single[signal][0]) <= 1e-12, signal
+
+
+def test_torch_peer_eager_reproduces_nnaug():
+    """The torch peer's eager loop (benchmarks/peers/torch_fig7.py) over 1.5 s of fig7 from rest at 13.5 s (the
+    lead alone, then the adaptive element's switch-on at 14 s) reproduces nnaug's native engine; its compiled
+    candidates are measured by benchmarks/bench_candidates.py, not tested here."""
+    t0, steps = 13.5, 1500
+    reference = bench_candidates.nnaug_window(t0, steps)
+    k0 = round(t0 / fig7_setup.DT)
+    out = torch_fig7.prepare(fig7_setup.sampled_blocks(np.float64), fig7_setup.GAMMA,
+                             *fig7_setup.scenario(fig7_setup.grid()[k0:k0 + steps]))()
+    errors = {signal: rel_rms(out[signal][0], reference[signal]) for signal in SIGNALS}
+    assert all(err <= TOLERANCE for err in errors.values()), errors
