@@ -13,6 +13,7 @@ sample (torch, python-control, Hydra), the least any such command can take.
 import argparse
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -23,6 +24,8 @@ from nnaug.run.pipeline import torch_threads
 
 from common import build, window
 
+#: the console script of this interpreter's environment (a virtual environment need not be activated)
+NNAUG = shutil.which("nnaug", path=os.path.dirname(sys.executable)) or "nnaug"
 #: the overrides that leave only the start-up of the command: one sample, no baseline, no plots or TensorBoard
 STARTUP = ["sim.t_final=0.001", "baseline=false", "~sinks.plots", "~sinks.tensorboard"]
 
@@ -35,7 +38,7 @@ def command_walls(extra: list[str], repeat: int, fresh_cache: bool = False) -> l
         with tempfile.TemporaryDirectory() as tmp:
             env = {**os.environ, "NNAUG_CACHE_DIR": os.path.join(tmp, "cache")} if fresh_cache else None
             start = time.perf_counter()
-            subprocess.run(["nnaug", "experiment=fig7", *extra, f"hydra.run.dir={tmp}/run"], check=True,
+            subprocess.run([NNAUG, "experiment=fig7", *extra, f"hydra.run.dir={tmp}/run"], check=True,
                            stdout=subprocess.DEVNULL, env=env)
             walls.append(time.perf_counter() - start)
     return walls
