@@ -164,3 +164,18 @@ def test_a_torch_without_torchscript_runs_the_loop_eager_with_one_line(monkeypat
     assert len(lines) == 1 and "\n" not in lines[0] and traj.status == ["ok"]
     for name in SIGNALS:
         np.testing.assert_array_equal(sig[name], ref[name], err_msg=name)
+
+
+def test_the_kernels_vectors_are_the_cpus_own_width():
+    """The kernel is built with vectors of this CPU's register width: GCC moves wider ones through the stack (the
+    fig7 loop was 3x slower on an AVX2 core with the AVX-512 width)."""
+    from pathlib import Path
+
+    from nnaug.sim import native
+
+    flags = next((line.split(":", 1)[1].split() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                  if line.startswith("flags")), None) if Path("/proc/cpuinfo").is_file() else None
+    if not flags or "sse2" not in flags:
+        pytest.skip("not an x86-64 CPU whose flags /proc/cpuinfo lists")
+    expected = 64 if "avx512f" in flags else 32 if "avx" in flags else 16
+    assert native.library(native.sizes(make_loop(engine="native"))).nnaug_vec_bytes() == expected

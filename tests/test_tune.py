@@ -189,7 +189,7 @@ class _Cliff(_Bowl):
         from nnaug.tune.problem import Cost
 
         gamma = values["update_law.gamma"]
-        J = (1.0 - 1e-4 * torch.log(gamma)) * (1.0 + self.rise if float(gamma) >= 150.0 else 1.0)
+        J = (1.0 - 1e-4 * torch.log(gamma)) * (1.0 + self.rise if float(gamma.detach()) >= 150.0 else 1.0)
         return Cost(J, J.detach().reshape(1), 0.0)
 
     def admissible(self, values):

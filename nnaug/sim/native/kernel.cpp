@@ -752,4 +752,5 @@ extern "C" {
 int nnaug_segment_f32(const Segment<float> *s) { return run(s); }
 int nnaug_segment_f64(const Segment<double> *s) { return run(s); }
 int64_t nnaug_segment_size(int dtype) { return dtype == 32 ? sizeof(Segment<float>) : sizeof(Segment<double>); }
+int64_t nnaug_vec_bytes() { return VEC_BYTES; }
 }
