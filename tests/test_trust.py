@@ -191,6 +191,26 @@ def test_a_directory_in_use_is_refused(tmp_path):
 
 # 10, 12: signals ----------------------------------------------------------------------------------------
 
+def test_a_run_handles_signals_from_the_moment_it_says_it_is_running(tmp_path, monkeypatch):
+    """The run's signal handler is in place when ``metrics.json`` first says ``running``, and a second signal
+    while it is being written leaves ``interrupted``, not ``running`` (a race the command-line test below hit:
+    two signals right after the run said it was running, before it handled them)."""
+    record = status.RunRecord(tmp_path, "fig6")
+    handlers, write = [], record.write
+
+    def second_signal_while_writing(data):
+        write(data)
+        handlers.append(signal.getsignal(signal.SIGINT))
+        if data["status"] == "running":
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(record, "write", second_signal_while_writing)
+    with pytest.raises(KeyboardInterrupt):
+        with record:
+            pytest.fail("the run's body ran after the signal")
+    assert handlers[0] == record.stop._handle
+    assert metrics(tmp_path)["status"] == "interrupted" and signal.getsignal(signal.SIGINT) != record.stop._handle
+
 @pytest.mark.parametrize("signals", [[signal.SIGINT], [signal.SIGTERM], [signal.SIGINT, signal.SIGINT]],
                          ids=["SIGINT", "SIGTERM", "twice"])
 def test_a_signalled_run_always_leaves_its_status(tmp_path, signals):

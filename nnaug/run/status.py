@@ -151,9 +151,13 @@ class RunRecord:
 
     def __enter__(self) -> RunRecord:
         self._claim()
-        self.write({"status": "running", "pid": os.getpid(), "host": socket.gethostname(),
-                    "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
-        self.stop.__enter__()
+        self.stop.__enter__()  # first: a signal from the moment the run says it is running is the run's to handle
+        try:
+            self.write({"status": "running", "pid": os.getpid(), "host": socket.gethostname(),
+                        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+        except KeyboardInterrupt as err:  # a second signal while it says so: the run is interrupted
+            self.__exit__(type(err), err, err.__traceback__)
+            raise
         return self
 
     def finish(self, result: dict) -> None:
