@@ -3,10 +3,10 @@ the custom-scalars layout and the hparams, for a plain run, a batch, a sweep, a 
 and a run that raises; and the progress bar."""
 
 import contextlib
+import functools
 import io
 import json
 import re
-import time
 
 import numpy as np
 import pytest
@@ -301,9 +301,9 @@ def test_progress_bar_over_simulated_time_only_on_a_terminal(monkeypatch, stream
     err = stream()
     monkeypatch.setattr("sys.stderr", err)
     monkeypatch.setattr(pipeline, "PROGRESS_DELAY", 0.0)
+    monkeypatch.setattr(pipeline, "tqdm", functools.partial(pipeline.tqdm, mininterval=0))  # redraw on every update
     with pipeline.progress_bar(2.0, DT, "fig6") as progress:
         for k in (1000, 2000):
-            time.sleep(0.15)  # tqdm redraws at most every 0.1 s
             progress(k, 2000)
     assert ("fig6" in err.getvalue() and "2.0/2.0 s simulated" in err.getvalue()) == shown
     assert shown or err.getvalue() == ""
