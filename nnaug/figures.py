@@ -213,10 +213,13 @@ def ensemble_figure(sig: dict[str, np.ndarray], baseline: dict[str, np.ndarray],
 
 def png(fig: Figure, dpi: int = 100) -> bytes:
     """``fig`` as a palette PNG, drawn by Agg and encoded once (not saved as RGBA and decoded again)."""
+    shown, canvas = fig.dpi, FigureCanvasAgg(fig)
     fig.set_dpi(dpi)
-    canvas = FigureCanvasAgg(fig)
-    canvas.draw()
+    try:
+        canvas.draw()
+        img = Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
+    finally:
+        fig.set_dpi(shown)  # as savefig leaves it
     out = io.BytesIO()
-    img = Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
     img.convert("RGB").quantize(colors=PALETTE).save(out, format="png")  # not optimize=True: slower
     return out.getvalue()

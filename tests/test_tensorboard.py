@@ -339,6 +339,8 @@ def test_png_is_matplotlibs_own_rendering_in_a_palette():
     fig.savefig(buf, format="png", dpi=80)
     with Image.open(buf) as img:
         expected = np.asarray(img.convert("RGB").quantize(colors=nnaug.figures.PALETTE).convert("RGB"))
+    shown = fig.dpi
     with Image.open(io.BytesIO(nnaug.figures.png(fig, dpi=80))) as img:
         assert img.mode == "P" and img.size == (480, 320)
         np.testing.assert_array_equal(np.asarray(img.convert("RGB")), expected)
+    assert fig.dpi == shown  # the figure's own dpi left as it was
