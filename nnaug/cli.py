@@ -5,6 +5,9 @@ continuous parameters, :mod:`nnaug.tune`; configs/tune.yaml).
 Each job keeps its status in its run directory (:mod:`nnaug.run.status`); the command exits with the worst
 of its jobs', read back from there (a sweep's from its ``summary.csv``). A refusal, by nnaug or by Hydra,
 is one line on stderr.
+
+The run's own modules (torch, python-control) are imported when a job starts, so that Hydra's refusals, ``--help``
+and ``--cfg`` take a second, not the seconds those imports take.
 """
 
 from __future__ import annotations
@@ -22,9 +25,8 @@ from hydra.errors import HydraException
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from nnaug.run import pipeline, status
+from nnaug.run import status
 from nnaug.run.config import config_dir, register_resolvers, resolve
-from nnaug.run.results import summary_line
 from nnaug.run.sweep import summary_rows
 
 __all__ = ["main", "check", "tune"]
@@ -59,6 +61,9 @@ def _record(cfg: DictConfig) -> status.RunRecord:
 def run_job(cfg: DictConfig) -> None:
     """One job of ``nnaug``: the run of ``cfg`` into its run directory. A refused, diverged or interrupted run
     returns normally, so that the other runs of a sweep go on; an interrupt then ends the sweep."""
+    from nnaug.run import pipeline
+    from nnaug.run.results import summary_line
+
     record = _record(cfg)
     result = None
     with record:
@@ -74,6 +79,7 @@ def run_job(cfg: DictConfig) -> None:
 def check_job(cfg: DictConfig) -> None:
     """One job of ``nnaug-check``: validation and design checks (``checks.json``), nothing simulated; a
     configuration with a section ``tune`` (``--config-name tune``) is validated as ``nnaug-tune`` validates it."""
+    from nnaug.run import pipeline
     from nnaug.tune.problem import Problem
 
     record = _record(cfg)

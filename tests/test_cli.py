@@ -4,13 +4,14 @@ writes into its directory."""
 import json
 import os
 import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from nnaug import metrics as M
 
-from helpers import console_script, finish
+from helpers import Forked, finish
 
 T_FINAL, DT = 2.0, 1e-3
 N = round(T_FINAL / DT)
@@ -32,9 +33,8 @@ def runs(tmp_path_factory):
     procs = {}
     for name, overrides in RUNS.items():
         run_dir = root / name
-        cmd = [*console_script(), *overrides, f"sim.t_final={T_FINAL}", f"hydra.run.dir={run_dir}"]
-        procs[name] = (run_dir, subprocess.Popen(cmd, cwd=root, env=env, stdout=subprocess.PIPE,
-                                                 stderr=subprocess.PIPE, text=True))
+        procs[name] = (run_dir, Forked("nnaug", *overrides, f"sim.t_final={T_FINAL}", f"hydra.run.dir={run_dir}",
+                                       cwd=root, env=env))
     return finish(procs)
 
 
@@ -122,3 +122,12 @@ def test_fig7_start_is_open_loop(runs):
         np.testing.assert_array_equal(z["y_c"], 0.0)
         np.testing.assert_array_equal(z["w_norm"], 0.0)
         assert np.abs(z["y"]).max() > 1e-3  # the 15.7 rad/s disturbance shakes the plant
+
+
+def test_the_console_scripts_import_the_run_only_when_a_job_starts():
+    """Hydra's refusals, ``--help`` and ``--cfg`` happen before any job: the commands' module imports neither torch
+    nor python-control, so that those answers take a fraction of the seconds those imports take."""
+    code = "import sys, nnaug.cli; print(sorted({'torch', 'control', 'scipy', 'matplotlib'} & set(sys.modules)))"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"

@@ -19,8 +19,8 @@ from tensorboard.plugins.hparams import metadata as hparams_metadata
 
 import nnaug.figures
 from nnaug.run import pipeline
+from nnaug.run.config import GROUPS
 from nnaug.run.pipeline import prepare, simulate, simulator
-from nnaug.run.schema import GROUPS
 from nnaug.run.status import RunRecord
 from nnaug.sim.driver import Schedule
 from nnaug.sinks import tensorboard as tblog

@@ -14,8 +14,8 @@ from omegaconf.errors import OmegaConfBaseException
 
 from nnaug.rules import ConfigError
 from nnaug.run import pipeline
-from nnaug.run.config import config_dir, resolve
-from nnaug.run.schema import GROUPS, HYDRA_KEYS, INJECTED, target_params, walk_targets
+from nnaug.run.config import GROUPS, config_dir, resolve
+from nnaug.run.schema import HYDRA_KEYS, INJECTED, target_params, walk_targets
 from nnaug.run.schema import KEYS as RUN_KEYS
 
 CONFIG_DIR = Path(config_dir())

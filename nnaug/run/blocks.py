@@ -14,8 +14,7 @@ from omegaconf import DictConfig
 
 from nnaug.interfaces import Approximator, Features, InterfaceError, Plant, UpdateLaw
 from nnaug.rules import ConfigError, is_list, show
-from nnaug.run.config import affected_groups, member_groups
-from nnaug.run.schema import GROUPS
+from nnaug.run.config import GROUPS, affected_groups, member_groups
 
 __all__ = ["Blocks", "build"]
 

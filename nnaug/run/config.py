@@ -17,9 +17,12 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from nnaug.rules import ConfigError
-from nnaug.run.schema import GROUPS
 
-__all__ = ["config_dir", "register_resolvers", "resolve", "affected_groups", "member_groups", "default_options"]
+__all__ = ["GROUPS", "config_dir", "register_resolvers", "resolve", "affected_groups", "member_groups",
+           "default_options"]
+
+#: the block groups, in the order they are built; each is a ``_target_`` node
+GROUPS = ("plant", "model", "controller", "compensator", "spr", "features", "approximator", "update_law", "scenario")
 
 
 def config_dir() -> str:

@@ -43,15 +43,14 @@ from nnaug.rules import (
     refuse,
     show,
 )
+from nnaug.run.config import GROUPS
 from nnaug.sim.engines import ENGINES
 
-__all__ = ["Key", "KEYS", "TUNE_KEYS", "TUNABLE", "GROUPS", "INJECTED", "MAX_SAMPLES", "check_config", "check_keys",
+__all__ = ["Key", "KEYS", "TUNE_KEYS", "TUNABLE", "INJECTED", "MAX_SAMPLES", "check_config", "check_keys",
            "target_params", "walk_targets", "per_member_keys", "table"]
 
 #: most samples of one run, all members together (each is held in memory: ~0.3 kB a sample)
 MAX_SAMPLES = 10**7
-#: the block groups, in the order they are built; each is a ``_target_`` node
-GROUPS = ("plant", "model", "controller", "compensator", "spr", "features", "approximator", "update_law", "scenario")
 #: constructor arguments the app passes itself, by group
 INJECTED = {"approximator": ("n_eta",)}
 #: Hydra's own keys of a ``_target_`` node
