@@ -6,10 +6,16 @@ continuous blocks, scipy, closed forms); the helpers only remove boilerplate.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
+import importlib
+import multiprocessing
+import os
+import runpy
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import control as ct
@@ -276,7 +282,98 @@ def console_script(name: str = "nnaug") -> list[str]:
     return [sys.executable, "-c", f"from {module} import {function}; {function}()"]
 
 
-def finish(procs: dict[str, tuple[Path, subprocess.Popen]], timeout: float = 300) -> dict[str, tuple]:
+#: processes forked from one that has imported what the console scripts import, so that a command here does not pay
+#: those imports (seconds) each time; nothing else has run in it (no thread pool, no Hydra state to inherit)
+_FORKS = multiprocessing.get_context("forkserver")
+_FORKS.set_forkserver_preload(["helpers", "nnaug.cli", "nnaug.run.pipeline", "nnaug.reproduce", "nnaug.tune.app",
+                               "nnaug.sinks.tensorboard", "nnaug.sinks.plots", "nnaug.figures",
+                               "torch.utils.tensorboard.summary"])
+
+
+def _as_script(program: str, args: list[str], cwd: str, env: dict, stdout: str, stderr: str) -> None:
+    """``program args`` as its own process runs it: its argv, environment (``PYTHONPATH`` on ``sys.path``),
+    working directory, stdout and stderr (file descriptors 1 and 2) and atexit functions. ``program`` is a
+    console script of :data:`SCRIPTS`, or ``python`` with a script's path or ``-m module``."""
+    os.environ.clear()
+    os.environ.update(env)
+    sys.path[:0] = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+    os.chdir(cwd)
+    for fd, path in ((1, stdout), (2, stderr)):
+        os.dup2(os.open(path, os.O_WRONLY), fd)
+    try:
+        if program != "python":
+            sys.argv = [program, *args]
+            module, function = SCRIPTS[program].split(":")
+            getattr(importlib.import_module(module), function)()
+        elif args[0] == "-m":
+            sys.argv = [args[1], *args[2:]]
+            sys.path.insert(0, cwd)
+            runpy.run_module(args[1], run_name="__main__", alter_sys=True)
+        else:
+            sys.argv = list(args)
+            sys.path.insert(0, os.path.dirname(os.path.abspath(args[0])))
+            runpy.run_path(args[0], run_name="__main__")
+    finally:
+        atexit._run_exitfuncs()
+        sys.stdout.flush()
+        sys.stderr.flush()
+
+
+class Forked:
+    """``program args`` (a console script of :data:`SCRIPTS`, or ``python`` and a script or ``-m module``)
+    started in a process of its own, forked from one that has already imported nnaug: the part of
+    :class:`subprocess.Popen` the tests use, without the seconds of imports a new interpreter pays."""
+
+    def __init__(self, program: str, *args: str, cwd=None, env=None):
+        self.args = [program, *args]
+        self._files = tempfile.TemporaryDirectory()
+        self._out, self._err = Path(self._files.name, "stdout"), Path(self._files.name, "stderr")
+        self._out.touch(), self._err.touch()
+        self._proc = _FORKS.Process(target=_as_script, args=(program, list(args), str(cwd or os.getcwd()),
+                                                             dict(os.environ if env is None else env),
+                                                             str(self._out), str(self._err)))
+        self._proc.start()
+        self.pid = self._proc.pid
+
+    @property
+    def returncode(self) -> int | None:
+        return self._proc.exitcode
+
+    def poll(self) -> int | None:
+        return self._proc.exitcode
+
+    def send_signal(self, sig: int) -> None:
+        os.kill(self.pid, sig)
+
+    def kill(self) -> None:
+        self._proc.kill()
+
+    def wait(self, timeout: float | None = None) -> int:
+        self._proc.join(timeout)
+        if self._proc.exitcode is None:
+            raise subprocess.TimeoutExpired(self.args, timeout)
+        return self._proc.exitcode
+
+    def communicate(self, timeout: float | None = None) -> tuple[str, str]:
+        """Wait for the end (killed after ``timeout``), then its stdout and stderr."""
+        try:
+            self.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            self._proc.join()
+            raise
+        return self._out.read_text(), self._err.read_text()
+
+
+def script(program: str, *args: str, cwd=None, env=None, timeout: float = 300) -> subprocess.CompletedProcess:
+    """``program args`` run to its end by :class:`Forked`, like ``subprocess.run([program, *args],
+    capture_output=True, text=True)``."""
+    proc = Forked(program, *args, cwd=cwd, env=env)
+    stdout, stderr = proc.communicate(timeout)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
+
+
+def finish(procs: dict[str, tuple[Path, subprocess.Popen | Forked]], timeout: float = 300) -> dict[str, tuple]:
     """Wait for subprocesses started together: name -> (run dir, exit status, stdout, stderr)."""
     out = {}
     for name, (run_dir, p) in procs.items():

@@ -4,9 +4,9 @@ Their figures are measured, never asserted; this checks only that a GPU session 
 ``benchmarks/gpu_check.py``, dry-run here on the CPU with a handful of samples."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
+
+from helpers import script
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 #: fields every bench_loop.py line carries
@@ -16,8 +16,9 @@ LOOP_FIELDS = {"batch", "steps", "dtype", "device", "wall_s", "config_steps_per_
 def test_gpu_check_runs_through_on_the_cpu():
     """One agreement line (the same device against the CPU: exactly equal), then one bench_loop line
     per dtype and batch size, each with the fields and the values asked for."""
-    out = subprocess.run([sys.executable, str(BENCHMARKS / "gpu_check.py"), "--device", "cpu", "--steps", "50",
-                          "--batches", "3"], capture_output=True, text=True, check=True, timeout=300).stdout
+    r = script("python", str(BENCHMARKS / "gpu_check.py"), "--device", "cpu", "--steps", "50", "--batches", "3")
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
     first, *loops = [json.loads(line) for line in out.splitlines()]
     assert first["bench"] == "gpu_agreement" and first["max_abs_dy"] == 0.0 and first["steps"] == 50
     assert [(d["dtype"], d["batch"]) for d in loops] == [("float32", 3), ("float64", 3)]
@@ -30,8 +31,9 @@ def test_gpu_check_runs_through_on_the_cpu():
 def test_overheads_run_through_with_every_figure_the_readme_cites():
     """bench_overheads.py prints its four kinds of line, each with a positive figure for every form
     it compares (the README and docstrings cite them)."""
-    out = subprocess.run([sys.executable, str(BENCHMARKS / "bench_overheads.py"), "--calls", "400"],
-                         capture_output=True, text=True, check=True, timeout=300).stdout
+    r = script("python", str(BENCHMARKS / "bench_overheads.py"), "--calls", "400")
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
     lines = {}
     for line in out.splitlines():
         d = json.loads(line)

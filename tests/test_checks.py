@@ -3,7 +3,6 @@ broken designs fail the check they break, the two SPR tests agree, and `nnaug-ch
 
 import json
 import logging
-import subprocess
 
 import control as ct
 import numpy as np
@@ -264,13 +263,12 @@ def test_prepare_refuses_a_failed_hard_check_unless_not_strict(compose_cfg, tmp_
 @pytest.fixture(scope="module")
 def check_cli(tmp_path_factory):
     """`nnaug-check` as a subprocess, the runs started together: name -> (run dir, exit status, stdout, stderr)."""
-    from helpers import console_script, finish
+    from helpers import Forked, finish
 
     root = tmp_path_factory.mktemp("check")
     runs = {"fig6": ["experiment=fig6"], "fig7": ["experiment=fig7"], "broken": ["spr.T=[1,-1]"],
             "not_strict": ["spr.T=[1,-1]", "checks.strict=false"]}
-    procs = {name: (root / name, subprocess.Popen([*console_script("nnaug-check"), *ov, f"hydra.run.dir={root / name}"],
-                                                  cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+    procs = {name: (root / name, Forked("nnaug-check", *ov, f"hydra.run.dir={root / name}", cwd=root))
              for name, ov in runs.items()}
     return finish(procs)
 

@@ -18,7 +18,7 @@ import pytest
 from nnaug.run.config import default_options
 from nnaug.run.schema import table
 
-from helpers import console_script
+from helpers import script
 
 ROOT = Path(__file__).resolve().parent.parent
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
@@ -75,20 +75,18 @@ def _check(program: str, args: list[str], env: dict, tmp: Path) -> subprocess.Co
         program, args = "nnaug-check", ["--config-name", "tune", *args]
     if program in ("nnaug", "nnaug-check"):
         where = "hydra.sweep.dir" if "-m" in args else "hydra.run.dir"
-        return subprocess.run([*console_script("nnaug-check"), *args, f"{where}={tmp}"], capture_output=True,
-                              text=True, env=env, cwd=ROOT, timeout=300)
+        return script("nnaug-check", *args, f"{where}={tmp}", env=env, cwd=ROOT)
     if program == "nnaug-reproduce":
-        return subprocess.run([*console_script(program), *args, "--check"], capture_output=True, text=True, env=env,
-                              cwd=ROOT, timeout=300)
+        return script(program, *args, "--check", env=env, cwd=ROOT)
     if program == "tensorboard":
         helpfull = subprocess.run([sys.executable, "-m", "tensorboard.main", "--helpfull"], capture_output=True,
                                   text=True, timeout=120).stdout
         missing = [w for w in args if w.startswith("--") and f"{w.split('=')[0]}" not in helpfull]
         return subprocess.CompletedProcess(args, int(bool(missing)), "", f"unknown flags {missing}")
     if program == "python" and args[:2] == ["-m", "nnaug.run.sweep"]:
-        return subprocess.run([sys.executable, "-m", "nnaug.run.sweep", "--help"], capture_output=True, text=True)
+        return script("python", "-m", "nnaug.run.sweep", "--help")
     if program == "python" and args and args[0].startswith("benchmarks/"):  # the script exists, with these flags
-        r = subprocess.run([sys.executable, args[0], "--help"], capture_output=True, text=True, cwd=ROOT, timeout=120)
+        r = script("python", args[0], "--help", cwd=ROOT, timeout=120)
         missing = [w for w in args if w.startswith("--") and w.split("=")[0] not in r.stdout]
         return subprocess.CompletedProcess(args, r.returncode or int(bool(missing)), r.stdout,
                                            r.stderr + f"unknown flags {missing}")
@@ -125,8 +123,7 @@ def test_every_documented_refusal_is_what_the_command_prints(tmp_path):
     assert len(cases) >= 3
     for i, (page, command, output) in enumerate(cases):
         words = shlex.split(command)
-        r = subprocess.run([*console_script(words[0]), *words[1:], f"hydra.run.dir={tmp_path / str(i)}"],
-                           capture_output=True, text=True, cwd=ROOT, timeout=300)
+        r = script(words[0], *words[1:], f"hydra.run.dir={tmp_path / str(i)}", cwd=ROOT)
         assert output.split(" -> ")[0] in r.stderr, f"{page}: {command}\n{r.stderr[-600:]}"
 
 

@@ -31,7 +31,7 @@ from nnaug.plant import TorsionalPendulum
 from nnaug.sim.fuse import OUTPUTS
 from nnaug.update_laws import SigmaModification
 
-from helpers import console_script, rounding
+from helpers import rounding, script
 
 TESTS = Path(__file__).parent
 
@@ -40,8 +40,7 @@ def user_run(tmp_path: Path, name: str, *args) -> tuple[subprocess.CompletedProc
     """``PYTHONPATH=tests nnaug --config-dir tests/configs ...``, as docs/extending.md runs it."""
     run_dir = tmp_path / name
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
-    r = subprocess.run([*console_script(), "--config-dir", str(TESTS / "configs"), *args, f"hydra.run.dir={run_dir}"],
-                       capture_output=True, text=True, env=env, timeout=300)
+    r = script("nnaug", "--config-dir", str(TESTS / "configs"), *args, f"hydra.run.dir={run_dir}", env=env)
     metrics = json.loads((run_dir / "metrics.json").read_text()) if (run_dir / "metrics.json").is_file() else {}
     return r, metrics, run_dir
 
@@ -145,8 +144,8 @@ def test_a_model_wired_by_the_wrong_name_is_refused_before_any_sample(tmp_path):
         "    return ct.ss([[0, 1], [0, -c]], [[0], [K_n]], [[1, 0], [1, 0], [0, 1]], 0, inputs=['u'],\n"
         "                 outputs=['y_m', 'x_m[0]', 'x_m[1]'], name='model')\n")
     env = {**os.environ, "PYTHONPATH": str(tmp_path)}
-    r = subprocess.run([*console_script(), "experiment=fig6", "sim.t_final=1", "model._target_=wrong_model.model",
-                        f"hydra.run.dir={tmp_path / 'run'}"], capture_output=True, text=True, env=env, timeout=300)
+    r = script("nnaug", "experiment=fig6", "sim.t_final=1", "model._target_=wrong_model.model",
+               f"hydra.run.dir={tmp_path / 'run'}", env=env)
     assert r.returncode == 2
     assert "model (model): inputs ['u'], outputs ['y_m', 'x_m[0]', 'x_m[1]']: needs inputs ['u_m']" in r.stderr
     assert not (tmp_path / "run" / "trajectory.npz").exists()

@@ -22,7 +22,7 @@ from nnaug.run.status import RunRecord
 from nnaug.sim.driver import CHUNK, Schedule
 from nnaug.update_laws import SigmaModification
 
-from helpers import DT, console_script, finish, grid, make_loop, rounding, run, square_wave
+from helpers import DT, Forked, console_script, finish, grid, make_loop, rounding, run, square_wave
 
 #: the absurd gain of the issue, sampled as a real-time (forward Euler) implementation does
 ABSURD = ["update_law.gamma=1e12", "update_law.integrator=euler"]
@@ -154,9 +154,8 @@ def test_exact_sampling_is_stable_for_the_absurd_gain(compose_cfg, tmp_path):
 # --- the command as a subprocess ------------------------------------------------------------------
 
 
-def start(run_dir: Path, *overrides: str) -> subprocess.Popen:
-    return subprocess.Popen([*console_script(), *overrides, f"hydra.run.dir={run_dir}"], cwd=run_dir.parent,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+def start(run_dir: Path, *overrides: str) -> Forked:
+    return Forked("nnaug", *overrides, f"hydra.run.dir={run_dir}", cwd=run_dir.parent)
 
 
 @pytest.fixture(scope="module")
@@ -172,10 +171,9 @@ def cli(tmp_path_factory):
     }
     procs = {name: (root / name, start(root / name, *ov)) for name, ov in runs.items()}
     sweep = root / "sweep"
-    procs["sweep"] = (sweep, subprocess.Popen(
-        [*console_script(), "-m", "experiment=fig6", "sim.t_final=0.5", "baseline=false", "update_law.integrator=euler",
-         "update_law.gamma=1e12,100,-1", f"hydra.sweep.dir={sweep}"], cwd=root, stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True))
+    procs["sweep"] = (sweep, Forked("nnaug", "-m", "experiment=fig6", "sim.t_final=0.5", "baseline=false",
+                                    "update_law.integrator=euler", "update_law.gamma=1e12,100,-1",
+                                    f"hydra.sweep.dir={sweep}", cwd=root))
     return finish(procs)
 
 
@@ -247,10 +245,12 @@ LONG_RUN_S = 600
 def killed(tmp_path_factory):
     """Two long runs, each signalled (SIGINT, SIGTERM) once it is under way and its loop not yet started: its
     metrics.json says running and it logged the design-check table, which comes just before the loop is
-    built. Name -> (run dir, exit status, stdout, stderr)."""
+    built. The real console script, in a subprocess. Name -> (run dir, exit status, stdout, stderr)."""
     root = tmp_path_factory.mktemp("killed")
-    procs = {sig: (root / sig.name, start(root / sig.name, "experiment=fig7", f"sim.t_final={LONG_RUN_S}",
-                                          "sim.engine=eager", "sinks.tensorboard.weights_every=0"))
+    args = ["experiment=fig7", f"sim.t_final={LONG_RUN_S}", "sim.engine=eager", "sinks.tensorboard.weights_every=0"]
+    procs = {sig: (root / sig.name, subprocess.Popen([*console_script(), *args, f"hydra.run.dir={root / sig.name}"],
+                                                     cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                                     text=True))
              for sig in (signal.SIGINT, signal.SIGTERM)}
     out = {}
     for sig, (run_dir, p) in procs.items():

@@ -6,14 +6,13 @@ element from 14 s) and must reproduce the trajectory of the ``nnaug`` command to
 A peer whose package is not installed is skipped."""
 
 import importlib
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from helpers import console_script, rel_rms
+from helpers import rel_rms, script
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 sys.path[:0] = [str(BENCHMARKS / "peers"), str(BENCHMARKS)]
@@ -38,8 +37,8 @@ def peer_module(name: str):
 def nnaug_fig7(tmp_path_factory) -> dict[str, np.ndarray]:
     """The first 20 s of fig7 as the ``nnaug`` command writes them."""
     run_dir = tmp_path_factory.mktemp("fig7")
-    subprocess.run([*console_script(), "experiment=fig7", f"sim.t_final={T_FINAL}", "baseline=false",
-                    f"hydra.run.dir={run_dir}"], check=True, capture_output=True, timeout=300)
+    r = script("nnaug", "experiment=fig7", f"sim.t_final={T_FINAL}", "baseline=false", f"hydra.run.dir={run_dir}")
+    assert r.returncode == 0, r.stderr
     with np.load(run_dir / "trajectory.npz") as f:
         return {name: f[name] for name in f.files}
 

@@ -8,7 +8,6 @@ import json
 import math
 import os
 import re
-import subprocess
 import time
 from pathlib import Path
 
@@ -22,7 +21,7 @@ from nnaug import reproduce
 from nnaug.claims import CLAIMS, EXPERIMENTS, Claim, Experiment
 from nnaug.run.results import summary_line, summary_pairs
 
-from helpers import console_script
+from helpers import script
 
 PNG = b"\x89PNG\r\n\x1a\n"
 #: size a committed figure should stay under
@@ -31,8 +30,8 @@ MAX_PNG_BYTES = 150_000
 
 def reproduce_cli(out: Path, *overrides, timeout=600):
     start = time.perf_counter()
-    proc = subprocess.run([*console_script("nnaug-reproduce"), "--out", str(out), *overrides], capture_output=True,
-                          text=True, timeout=timeout, env={**os.environ, "HYDRA_FULL_ERROR": "1"}, check=False)
+    proc = script("nnaug-reproduce", "--out", str(out), *overrides, timeout=timeout,
+                  env={**os.environ, "HYDRA_FULL_ERROR": "1"})
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc, time.perf_counter() - start
 

@@ -8,7 +8,6 @@ import json
 import math
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,8 @@ from omegaconf import OmegaConf
 from nnaug.run import sweep
 from nnaug.run.status import LOCK, MISSING
 from nnaug.run.sweep import SweepSummary, flatten, overrides
+
+from helpers import script
 
 METRICS = {"experiment": "fig7", "status": "ok", "t_diverged": None, "loop_wall_s": 1.25, "w_norm_final": 0.125,
            "phases": {"last_8s": {"rms_y_ynom": 0.01, "amp_y@15.7": None}},
@@ -161,10 +162,9 @@ SHORT_FIG7 = ["experiment=fig7", f"sim.t_final={T_FINAL}", "scenario.linear_on=0
 
 
 def multirun(sweep_dir: Path, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    """``nnaug -m <args> hydra.sweep.dir=<sweep_dir>`` (``python -m nnaug.cli``, this interpreter)."""
-    cmd = [sys.executable, "-m", "nnaug.cli", "-m", *args, f"hydra.sweep.dir={sweep_dir}"]
-    return subprocess.run(cmd, check=False, cwd=sweep_dir.parent, env={**os.environ, "HYDRA_FULL_ERROR": "1"},
-                          capture_output=True, text=True, timeout=timeout)
+    """``nnaug -m <args> hydra.sweep.dir=<sweep_dir>``."""
+    return script("nnaug", "-m", *args, f"hydra.sweep.dir={sweep_dir}", cwd=sweep_dir.parent,
+                  env={**os.environ, "HYDRA_FULL_ERROR": "1"}, timeout=timeout)
 
 
 def same(cell_text: str, value) -> bool:

@@ -1,6 +1,7 @@
 """Runs whose reported status, configuration and trajectory can be trusted (issue 12): each defect found by
-trying to break nnaug, through the real console scripts in subprocesses, killed and signalled where it
-matters, with a small full disk and a read-only one where the test can make them (root: tmpfs)."""
+trying to break nnaug, through the console scripts in processes of their own (:class:`helpers.Forked`; the real
+console scripts where runs are started side by side), with a small full disk and a
+read-only one where the test can make them (root: tmpfs)."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ import pytest
 
 from nnaug.run import status
 
-from helpers import console_script
+from helpers import Forked, console_script, script
 
 #: a run that provably cannot finish before it is signalled: the most samples a run may have, thinly recorded
 #: a run that lasts minutes (eager torch: ~10 million samples at tens of microseconds each), signalled long before
@@ -28,7 +29,7 @@ ENDLESS = ["sim.t_final=10000", "sim.engine=eager", "sim.record_every=1000", "ba
 
 
 def nnaug(*args, cwd=None, program="nnaug", timeout=300) -> subprocess.CompletedProcess:
-    return subprocess.run([*console_script(program), *args], capture_output=True, text=True, cwd=cwd, timeout=timeout)
+    return script(program, *args, cwd=cwd, timeout=timeout)
 
 
 def metrics(run_dir: Path) -> dict:
@@ -42,10 +43,9 @@ def one_line(stderr: str) -> str:
     return lines[0]
 
 
-def start(args, run_dir: Path, program="nnaug") -> subprocess.Popen:
+def start(args, run_dir: Path, program="nnaug") -> Forked:
     """A command started in the background, returned once its run directory says ``running``."""
-    proc = subprocess.Popen([*console_script(program), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc = Forked(program, *args)
     marker = run_dir / "metrics.json"
     while not (marker.is_file() and status.read(run_dir).get("status") == "running"):
         assert proc.poll() is None, proc.communicate()

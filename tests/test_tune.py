@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import subprocess
 
 import numpy as np
 import pytest
@@ -23,7 +22,7 @@ from nnaug.tune.problem import Problem
 from nnaug.tune.rollout import Rollout
 from nnaug.tune.surrogate import smooth_clamp, smooth_friction
 
-from helpers import console_script, hydra_compose
+from helpers import hydra_compose, script
 
 #: a short scenario: the lead controller on from 0, the element from 0.2 s, the cost over [0.5, 1) s, two plants,
 #: an actuator limit that saturates most of the time, and friction (the plant's default stiction)
@@ -114,8 +113,7 @@ def test_the_tuned_configuration_is_what_nnaug_runs_on_the_true_plant(tmp_path):
 
 
 def test_a_bad_tune_key_is_refused_in_one_line(tmp_path):
-    r = subprocess.run([*console_script("nnaug-tune"), "tune.lrr=0.1", f"hydra.run.dir={tmp_path}"],
-                       capture_output=True, text=True, timeout=120)
+    r = script("nnaug-tune", "tune.lrr=0.1", f"hydra.run.dir={tmp_path}", timeout=120)
     assert r.returncode == 1 and r.stdout == ""
     assert r.stderr.count("\n") == 1 and r.stderr.startswith("nnaug-tune: tune.lrr: unknown key; did you mean tune.lr?")
 

@@ -6,7 +6,6 @@ formula; and it runs whether or not TorchScript can compile it."""
 import logging
 import os
 import re
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +19,7 @@ from nnaug.run.pipeline import prepare, simulate, simulator
 
 from helpers import (
     DT,
-    console_script,
+    Forked,
     eta_from_signals,
     finish,
     grid,
@@ -98,10 +97,9 @@ def cli_runs(tmp_path_factory):
     for name, overrides in RUNS.items():
         run_dir = root / name
         flags = ["--config-dir", str(CONFIG_DIR)] if name == "yaml" else []  # flags go before the overrides
-        cmd = [*console_script(), *flags, *COMMON, *overrides, f"hydra.run.dir={run_dir}"]
-        procs[name] = (run_dir, subprocess.Popen(cmd, cwd=root, env=env, stdout=subprocess.PIPE,
-                                                 stderr=subprocess.STDOUT, text=True))
-    return finish(procs)
+        procs[name] = (run_dir, Forked("nnaug", *flags, *COMMON, *overrides, f"hydra.run.dir={run_dir}", cwd=root,
+                                       env=env))
+    return {name: (run_dir, rc, stdout + stderr, None) for name, (run_dir, rc, stdout, stderr) in finish(procs).items()}
 
 
 def trajectory(cli_runs, name):
