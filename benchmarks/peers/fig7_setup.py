@@ -165,6 +165,14 @@ def segments(linear_on: np.ndarray, adaptive_on: np.ndarray, every: int) -> tupl
     return tuple((k0, k1, bool(mode[k0] & 2), bool(mode[k0] & 1)) for k0, k1 in itertools.pairwise(bounds))
 
 
+def realign(s: dict, xp) -> dict:
+    """The batch state ``s`` (dict of (B, ...) arrays of the array module ``xp``: torch, jax.numpy) at a switch-on
+    of the adaptive element: the model at rest with output y, the compensator and the SPR filter at rest."""
+    y = s["x"][:, I_Y]
+    return {**s, "x_m": xp.stack([y, xp.zeros_like(y)], 1), "x_dc": xp.zeros_like(s["x_dc"]),
+            "x_ad": xp.zeros_like(s["x_ad"]), "z_f": xp.zeros_like(s["z_f"])}
+
+
 def sigma_mod_coefficients(gamma, dtype=np.float64) -> tuple[np.ndarray, np.ndarray]:
     r"""``(a, c)`` (B,) of σ-modification (31) sampled exactly with :math:`\tilde y_{ad}\rho_f` held:
     :math:`\hat W^+ = a\hat W - c\,\tilde y_{ad}\rho_f`, :math:`a = e^{-\Gamma\sigma dt}`, :math:`c = (1-a)/\sigma`."""

@@ -77,14 +77,6 @@ def _member_step(p, s, a, c, inp, linear: bool, adaptive: bool):
     return state, (y, u, x_m[0], nu_ad, jnp.sqrt((W * W).sum()))
 
 
-def _realign(s: dict) -> dict:
-    """At a switch-on of the adaptive element: the model at rest with output y, the compensator and the
-    SPR filter at rest."""
-    y = s["x"][:, I_Y]
-    return {**s, "x_m": jnp.stack([y, jnp.zeros_like(y)], 1), "x_dc": jnp.zeros_like(s["x_dc"]),
-            "x_ad": jnp.zeros_like(s["x_ad"]), "z_f": jnp.zeros_like(s["z_f"])}
-
-
 def _scan_mode(p, a, c, s, inputs, linear: bool, adaptive: bool, every: int):
     """Every member over ``inputs`` (groups of ``every`` samples) in one mode; records the first sample of
     each group."""
@@ -104,7 +96,7 @@ def _run(p, a, c, inputs, modes, every: int):
     s, recs = _initial(a.shape[0], a.dtype), []
     for k0, k1, linear, adaptive in modes:
         if adaptive and k0 > 0:
-            s = _realign(s)
+            s = setup.realign(s, jnp)
         s, rec = _scan_mode(p, a, c, s, {name: v[k0:k1] for name, v in inputs.items()}, linear, adaptive, every)
         recs.append(rec)
     return [jnp.concatenate(r) for r in zip(*recs)]

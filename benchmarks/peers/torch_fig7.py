@@ -101,14 +101,6 @@ def step(p: dict, s: dict, k: torch.Tensor, y_c: torch.Tensor, V_d: torch.Tensor
     return state, ((y, u, x_m[:, 0], nu_ad, torch.sqrt((W * W).sum(1))) if record else None)
 
 
-def realign(s: dict) -> dict:
-    """At a switch-on of the adaptive element: the model at rest with output y, the compensator and the
-    SPR filter at rest."""
-    y = s["x"][:, I_Y]
-    return {**s, "x_m": torch.stack([y, torch.zeros_like(y)], 1), "x_dc": torch.zeros_like(s["x_dc"]),
-            "x_ad": torch.zeros_like(s["x_ad"]), "z_f": torch.zeros_like(s["z_f"])}
-
-
 def unrolled(p, s, k0, y_c, V_d, linear: bool, adaptive: bool, every: int):
     """``len(y_c)`` samples from index ``k0``, unrolled in python; the records (n / every, B) of each signal."""
     recs = []
@@ -224,7 +216,7 @@ def prepare(blocks: setup.Blocks, gamma, y_c, V_d, linear_on, adaptive_on, recor
     def run() -> dict[str, np.ndarray]:
         s, recs = initial(batch, dtype), []
         for k0, k1, lin, ad in modes:
-            s = segment(realign(s) if ad and k0 > 0 else s, k0, k1, lin, ad, recs)
+            s = segment(setup.realign(s, torch) if ad and k0 > 0 else s, k0, k1, lin, ad, recs)
         return {name: np.ascontiguousarray(torch.cat(r).T.numpy()) for name, r in zip(SIGNALS, zip(*recs))}
     return run
 
