@@ -282,6 +282,10 @@ def console_script(name: str = "nnaug") -> list[str]:
     return [sys.executable, "-c", f"from {module} import {function}; {function}()"]
 
 
+#: seconds after which a command of the tests counts as hung and is killed: a guard against a hang, far above what
+#: any command here takes on a slow CPU, never a measure of speed
+DEADLINE = 900
+
 #: processes forked from one that has imported what the console scripts import, so that a command here does not pay
 #: those imports (seconds) each time; nothing else has run in it (no thread pool, no Hydra state to inherit)
 _FORKS = multiprocessing.get_context("forkserver")
@@ -348,13 +352,13 @@ class Forked:
     def kill(self) -> None:
         self._proc.kill()
 
-    def wait(self, timeout: float | None = None) -> int:
+    def wait(self, timeout: float = DEADLINE) -> int:
         self._proc.join(timeout)
         if self._proc.exitcode is None:
             raise subprocess.TimeoutExpired(self.args, timeout)
         return self._proc.exitcode
 
-    def communicate(self, timeout: float | None = None) -> tuple[str, str]:
+    def communicate(self, timeout: float = DEADLINE) -> tuple[str, str]:
         """Wait for the end (killed after ``timeout``), then its stdout and stderr."""
         try:
             self.wait(timeout)
@@ -365,7 +369,7 @@ class Forked:
         return self._out.read_text(), self._err.read_text()
 
 
-def script(program: str, *args: str, cwd=None, env=None, timeout: float = 300) -> subprocess.CompletedProcess:
+def script(program: str, *args: str, cwd=None, env=None, timeout: float = DEADLINE) -> subprocess.CompletedProcess:
     """``program args`` run to its end by :class:`Forked`, like ``subprocess.run([program, *args],
     capture_output=True, text=True)``."""
     proc = Forked(program, *args, cwd=cwd, env=env)
@@ -373,7 +377,7 @@ def script(program: str, *args: str, cwd=None, env=None, timeout: float = 300) -
     return subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
 
 
-def finish(procs: dict[str, tuple[Path, subprocess.Popen | Forked]], timeout: float = 300) -> dict[str, tuple]:
+def finish(procs: dict[str, tuple[Path, subprocess.Popen | Forked]], timeout: float = DEADLINE) -> dict[str, tuple]:
     """Wait for subprocesses started together: name -> (run dir, exit status, stdout, stderr)."""
     out = {}
     for name, (run_dir, p) in procs.items():

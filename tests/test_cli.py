@@ -11,7 +11,7 @@ import pytest
 
 from nnaug import metrics as M
 
-from helpers import Forked, finish
+from helpers import DEADLINE, Forked, finish
 
 T_FINAL, DT = 2.0, 1e-3
 N = round(T_FINAL / DT)
@@ -128,6 +128,6 @@ def test_the_console_scripts_import_the_run_only_when_a_job_starts():
     """Hydra's refusals, ``--help`` and ``--cfg`` happen before any job: the commands' module imports neither torch
     nor python-control, so that those answers take a fraction of the seconds those imports take."""
     code = "import sys, nnaug.cli; print(sorted({'torch', 'control', 'scipy', 'matplotlib'} & set(sys.modules)))"
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=DEADLINE)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"

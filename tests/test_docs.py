@@ -18,7 +18,7 @@ import pytest
 from nnaug.run.config import default_options
 from nnaug.run.schema import table
 
-from helpers import script
+from helpers import DEADLINE, script
 
 ROOT = Path(__file__).resolve().parent.parent
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
@@ -80,13 +80,13 @@ def _check(program: str, args: list[str], env: dict, tmp: Path) -> subprocess.Co
         return script(program, *args, "--check", env=env, cwd=ROOT)
     if program == "tensorboard":
         helpfull = subprocess.run([sys.executable, "-m", "tensorboard.main", "--helpfull"], capture_output=True,
-                                  text=True, timeout=120).stdout
+                                  text=True, timeout=DEADLINE).stdout
         missing = [w for w in args if w.startswith("--") and f"{w.split('=')[0]}" not in helpfull]
         return subprocess.CompletedProcess(args, int(bool(missing)), "", f"unknown flags {missing}")
     if program == "python" and args[:2] == ["-m", "nnaug.run.sweep"]:
         return script("python", "-m", "nnaug.run.sweep", "--help")
     if program == "python" and args and args[0].startswith("benchmarks/"):  # the script exists, with these flags
-        r = script("python", args[0], "--help", cwd=ROOT, timeout=120)
+        r = script("python", args[0], "--help", cwd=ROOT)
         missing = [w for w in args if w.startswith("--") and w.split("=")[0] not in r.stdout]
         return subprocess.CompletedProcess(args, r.returncode or int(bool(missing)), r.stdout,
                                            r.stderr + f"unknown flags {missing}")

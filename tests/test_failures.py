@@ -22,7 +22,7 @@ from nnaug.run.status import RunRecord
 from nnaug.sim.driver import CHUNK, Schedule
 from nnaug.update_laws import SigmaModification
 
-from helpers import DT, Forked, console_script, finish, grid, make_loop, rounding, run, square_wave
+from helpers import DEADLINE, DT, Forked, console_script, finish, grid, make_loop, rounding, run, square_wave
 
 #: the absurd gain of the issue, sampled as a real-time (forward Euler) implementation does
 ABSURD = ["update_law.gamma=1e12", "update_law.integrator=euler"]
@@ -263,7 +263,7 @@ def killed(tmp_path_factory):
         assert p.poll() is None
         p.send_signal(sig)
     for sig, (run_dir, p) in procs.items():
-        stdout, stderr = p.communicate(timeout=120)
+        stdout, stderr = p.communicate(timeout=DEADLINE)
         out[sig.name] = (run_dir, p.returncode, stdout, stderr)
     return out
 

@@ -8,7 +8,7 @@ import json
 import math
 import os
 import re
-import time
+import subprocess
 from pathlib import Path
 
 import matplotlib.image
@@ -28,12 +28,10 @@ PNG = b"\x89PNG\r\n\x1a\n"
 MAX_PNG_BYTES = 150_000
 
 
-def reproduce_cli(out: Path, *overrides, timeout=600):
-    start = time.perf_counter()
-    proc = script("nnaug-reproduce", "--out", str(out), *overrides, timeout=timeout,
-                  env={**os.environ, "HYDRA_FULL_ERROR": "1"})
+def reproduce_cli(out: Path, *overrides) -> subprocess.CompletedProcess:
+    proc = script("nnaug-reproduce", "--out", str(out), *overrides, env={**os.environ, "HYDRA_FULL_ERROR": "1"})
     assert proc.returncode == 0, proc.stderr[-3000:]
-    return proc, time.perf_counter() - start
+    return proc
 
 
 def claim_rows(report: str) -> list[list[str]]:
@@ -52,7 +50,7 @@ SHORT_CLAIMS = [c for c in CLAIMS if set(c.experiments) <= set(SHORT)]
 @pytest.fixture(scope="module")
 def short(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce") / "out"
-    proc, _ = reproduce_cli(out, "sim.t_final=3", "--only", *SHORT)
+    proc = reproduce_cli(out, "sim.t_final=3", "--only", *SHORT)
     return out, proc, (out / "report.md").read_text()
 
 
@@ -226,10 +224,11 @@ HELD = {"fig6", "fig7"}
 
 
 @pytest.mark.slow
-def test_full_reproduction_within_ten_minutes(tmp_path, compose_cfg):
-    proc, wall = reproduce_cli(tmp_path / "out")
+def test_full_reproduction_holds_the_papers_claims(tmp_path, compose_cfg):
+    """Every experiment at its full length, every claim measured, fig6's and fig7's held (its wall time is
+    ``benchmarks/bench_reproduce.py``'s to measure)."""
+    proc = reproduce_cli(tmp_path / "out")
     print(proc.stderr)
-    assert wall < 600
     rows = claim_rows((tmp_path / "out" / "report.md").read_text())
     assert len(rows) == len(CLAIMS)
     ran = [(row, claim) for row, claim in zip(rows, CLAIMS) if set(claim.experiments) <= set(AVAILABLE)]

@@ -161,10 +161,10 @@ T_FINAL, DT = 2.0, 1e-3
 SHORT_FIG7 = ["experiment=fig7", f"sim.t_final={T_FINAL}", "scenario.linear_on=0", "scenario.adaptive_windows=[[0,2]]"]
 
 
-def multirun(sweep_dir: Path, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+def multirun(sweep_dir: Path, *args: str) -> subprocess.CompletedProcess:
     """``nnaug -m <args> hydra.sweep.dir=<sweep_dir>``."""
     return script("nnaug", "-m", *args, f"hydra.sweep.dir={sweep_dir}", cwd=sweep_dir.parent,
-                  env={**os.environ, "HYDRA_FULL_ERROR": "1"}, timeout=timeout)
+                  env={**os.environ, "HYDRA_FULL_ERROR": "1"})
 
 
 def same(cell_text: str, value) -> bool:

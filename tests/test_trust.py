@@ -20,16 +20,16 @@ import pytest
 
 from nnaug.run import status
 
-from helpers import Forked, console_script, script
+from helpers import DEADLINE, Forked, console_script, script
 
-#: a run that provably cannot finish before it is signalled: the most samples a run may have, thinly recorded
-#: a run that lasts minutes (eager torch: ~10 million samples at tens of microseconds each), signalled long before
+#: a run that cannot finish before it is signalled on any CPU: the most samples a run may have (10 million), on eager
+#: torch (tens of microseconds a sample at the least: minutes), thinly recorded
 ENDLESS = ["sim.t_final=10000", "sim.engine=eager", "sim.record_every=1000", "baseline=false",
            "sinks.tensorboard.weights_every=0"]
 
 
-def nnaug(*args, cwd=None, program="nnaug", timeout=300) -> subprocess.CompletedProcess:
-    return script(program, *args, cwd=cwd, timeout=timeout)
+def nnaug(*args, cwd=None, program="nnaug") -> subprocess.CompletedProcess:
+    return script(program, *args, cwd=cwd)
 
 
 def metrics(run_dir: Path) -> dict:
@@ -46,9 +46,10 @@ def one_line(stderr: str) -> str:
 def start(args, run_dir: Path, program="nnaug") -> Forked:
     """A command started in the background, returned once its run directory says ``running``."""
     proc = Forked(program, *args)
-    marker = run_dir / "metrics.json"
+    marker, deadline = run_dir / "metrics.json", time.monotonic() + DEADLINE
     while not (marker.is_file() and status.read(run_dir).get("status") == "running"):
         assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, f"no 'running' in {marker} after {DEADLINE} s: hung"
         time.sleep(0.02)  # polling for the marker, not a guess at how fast the run is
     return proc
 
@@ -162,7 +163,7 @@ def test_runs_started_together_get_their_own_directories(tmp_path):
     args = ["experiment=fig6", "sim.t_final=0.5", "baseline=false", "~sinks.tensorboard", "~sinks.plots"]
     procs = [subprocess.Popen([*console_script(), *args], cwd=tmp_path, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for _ in range(2)]
-    assert [p.wait(timeout=120) for p in procs] == [0, 0]
+    assert [p.wait(timeout=DEADLINE) for p in procs] == [0, 0]
     dirs = sorted((tmp_path / "runs" / "fig6").iterdir())
     assert len(dirs) == 2 and all(metrics(d)["status"] == "ok" for d in dirs)
 
@@ -185,7 +186,7 @@ def test_a_directory_in_use_is_refused(tmp_path):
         assert status.read(tmp_path)["status"] == "running"
     finally:
         first.send_signal(signal.SIGINT)
-        first.communicate(timeout=120)
+        first.communicate()
     assert metrics(tmp_path)["status"] == "interrupted"
 
 
@@ -220,7 +221,7 @@ def test_a_signalled_run_always_leaves_its_status(tmp_path, signals):
                  tmp_path)
     for s in signals:
         proc.send_signal(s)
-    _, err = proc.communicate(timeout=120)
+    _, err = proc.communicate()
     assert proc.returncode == 130, err
     m = metrics(tmp_path)
     assert m["status"] == "interrupted"
@@ -232,7 +233,7 @@ def test_a_signalled_run_always_leaves_its_status(tmp_path, signals):
 def test_a_killed_run_says_running_with_its_dead_process(tmp_path):
     proc = start(["experiment=fig7", *ENDLESS, f"hydra.run.dir={tmp_path}"], tmp_path)
     proc.kill()
-    proc.communicate(timeout=60)
+    proc.communicate()
     assert metrics(tmp_path)["status"] == "running" and metrics(tmp_path)["pid"] == proc.pid
     assert status.read(tmp_path)["status"] == status.KILLED
 
@@ -241,7 +242,7 @@ def test_reproduce_writes_its_report_when_signalled_and_exits_by_its_runs(tmp_pa
     out = tmp_path / "report"
     proc = start(["--out", str(out), "--only", "fig6", "fig7", *ENDLESS], out / "runs" / "fig6", "nnaug-reproduce")
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=120)
+    _, err = proc.communicate()
     assert proc.returncode == 130, err
     report = (out / "report.md").read_text()
     assert "**fig7** (Fig. 7)" in report and "Not run: interrupted" in report

@@ -113,7 +113,7 @@ def test_the_tuned_configuration_is_what_nnaug_runs_on_the_true_plant(tmp_path):
 
 
 def test_a_bad_tune_key_is_refused_in_one_line(tmp_path):
-    r = script("nnaug-tune", "tune.lrr=0.1", f"hydra.run.dir={tmp_path}", timeout=120)
+    r = script("nnaug-tune", "tune.lrr=0.1", f"hydra.run.dir={tmp_path}")
     assert r.returncode == 1 and r.stdout == ""
     assert r.stderr.count("\n") == 1 and r.stderr.startswith("nnaug-tune: tune.lrr: unknown key; did you mean tune.lr?")
 
