@@ -7,7 +7,9 @@ sample, measured as the whole command with a run of one sample and no outputs bu
 configuration, validation, design checks, building and loading the loop); the first run
 (``fig7_first_run``) is the whole command with an empty kernel cache, the native kernel's compilation included;
 the import floor (``import_floor``) is a fresh interpreter importing only the libraries a run needs before its first
-sample (torch, python-control, Hydra), the least any such command can take.
+sample (torch, python-control, Hydra), the least any such command can take. ``refusal`` is the whole command of
+answers that come before any run (Hydra's refusal of an unknown key, ``--help``) and of nnaug's refusal of a value;
+``figure`` the drawing and encoding of each of the run's two figures on fig7's trajectory, in this process.
 """
 
 import argparse
@@ -20,6 +22,10 @@ import sys
 import tempfile
 import time
 
+import numpy as np
+from omegaconf import OmegaConf
+
+from nnaug.figures import error_figure, png, response_figure
 from nnaug.run.pipeline import torch_threads
 
 from common import build, window
@@ -30,17 +36,44 @@ NNAUG = shutil.which("nnaug", path=os.path.dirname(sys.executable)) or "nnaug"
 STARTUP = ["sim.t_final=0.001", "baseline=false", "~sinks.plots", "~sinks.tensorboard"]
 
 
-def command_walls(extra: list[str], repeat: int, fresh_cache: bool = False) -> list[float]:
-    """Wall times of ``nnaug experiment=fig7 *extra``, each into a fresh directory; with ``fresh_cache``, each with
-    an empty ``$NNAUG_CACHE_DIR`` (the native kernel compiled in the run, as on a machine's first run)."""
+#: answers that come before any run (Hydra's refusal of an unknown key, ``--help``), and nnaug's refusal of a
+#: value: the command and its exit status
+REFUSALS = ((["nosuchkey=1"], 1), (["--help"], 0), (["experiment=fig7", "approximator.n_centers=-3"], 2))
+
+
+def command_walls(args: list[str], repeat: int, fresh_cache: bool = False, status: int = 0) -> list[float]:
+    """Wall times of ``nnaug *args``, each into a fresh directory, which must exit with ``status``; with
+    ``fresh_cache``, each with an empty ``$NNAUG_CACHE_DIR`` (the native kernel compiled in the run, as on a
+    machine's first run)."""
     walls = []
     for _ in range(repeat):
         with tempfile.TemporaryDirectory() as tmp:
             env = {**os.environ, "NNAUG_CACHE_DIR": os.path.join(tmp, "cache")} if fresh_cache else None
             start = time.perf_counter()
-            subprocess.run([NNAUG, "experiment=fig7", *extra, f"hydra.run.dir={tmp}/run"], check=True,
-                           stdout=subprocess.DEVNULL, env=env)
+            r = subprocess.run([NNAUG, *args, f"hydra.run.dir={tmp}/run"], stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL if status else None, env=env)
             walls.append(time.perf_counter() - start)
+            if r.returncode != status:
+                raise SystemExit(f"nnaug {' '.join(args)}: exit status {r.returncode}, not {status}")
+    return walls
+
+
+def figure_walls(repeat: int) -> dict[str, list[float]]:
+    """Seconds of drawing and encoding each figure of a fig7 run (:func:`nnaug.figures.png`, as the run's plots
+    sink does), on the trajectory and baseline of one ``nnaug experiment=fig7``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        subprocess.run([NNAUG, "experiment=fig7", "~sinks.plots", "~sinks.tensorboard", f"hydra.run.dir={tmp}"],
+                       check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        scenario = OmegaConf.load(os.path.join(tmp, ".hydra", "config.yaml")).scenario
+        with np.load(os.path.join(tmp, "trajectory.npz")) as z, np.load(os.path.join(tmp, "baseline.npz")) as b:
+            sig, base = dict(z), dict(b)
+    walls = {}
+    for name, figure in (("response", response_figure), ("error", error_figure)):
+        walls[name] = []
+        for _ in range(repeat):
+            start = time.perf_counter()
+            png(figure(sig, base, "fig7", list(scenario.adaptive_windows), scenario.linear_on))
+            walls[name].append(time.perf_counter() - start)
     return walls
 
 
@@ -81,10 +114,17 @@ def main() -> None:
     if not args.no_command:
         for bench, extra, fresh in (("fig7_command", [], False), ("fig7_startup", STARTUP, False),
                                     ("fig7_first_run", [], True)):
-            walls = command_walls(extra, args.repeat, fresh)
+            walls = command_walls(["experiment=fig7", *extra], args.repeat, fresh)
             print(json.dumps({"bench": bench, "command": " ".join(["nnaug", "experiment=fig7", *extra]),
                               "wall_s_median": statistics.median(walls), "wall_s_min": min(walls),
                               "python": sys.version.split()[0]}))
+        for refusal, status in REFUSALS:
+            walls = command_walls(refusal, args.repeat, status=status)
+            print(json.dumps({"bench": "refusal", "command": " ".join(["nnaug", *refusal]), "exit_status": status,
+                              "wall_s_median": statistics.median(walls), "wall_s_min": min(walls)}))
+        for name, walls in figure_walls(args.repeat).items():
+            print(json.dumps({"bench": "figure", "figure": name, "s_median": statistics.median(walls),
+                              "s_min": min(walls)}))
         walls = import_walls(args.repeat)
         print(json.dumps({"bench": "import_floor", "command": f"python -c '{FLOOR}'",
                           "wall_s_median": statistics.median(walls), "wall_s_min": min(walls)}))
