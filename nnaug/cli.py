@@ -7,7 +7,8 @@ of its jobs', read back from there (a sweep's from its ``summary.csv``). A refus
 is one line on stderr.
 
 The run's own modules (torch, python-control) are imported when a job starts, so that Hydra's refusals, ``--help``
-and ``--cfg`` take a second, not the seconds those imports take.
+and ``--cfg`` take a second, not the seconds those imports take; they load, and the command exits, without the
+garbage collector walking through them (:mod:`nnaug.run.process`).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from nnaug.run import status
 from nnaug.run.config import config_dir, register_resolvers, resolve
+from nnaug.run.process import exit_now, libraries_loading
 from nnaug.run.sweep import summary_rows
 
 __all__ = ["main", "check", "tune"]
@@ -61,8 +63,9 @@ def _record(cfg: DictConfig) -> status.RunRecord:
 def run_job(cfg: DictConfig) -> None:
     """One job of ``nnaug``: the run of ``cfg`` into its run directory. A refused, diverged or interrupted run
     returns normally, so that the other runs of a sweep go on; an interrupt then ends the sweep."""
-    from nnaug.run import pipeline
-    from nnaug.run.results import summary_line
+    with libraries_loading():
+        from nnaug.run import pipeline
+        from nnaug.run.results import summary_line
 
     record = _record(cfg)
     result = None
@@ -79,8 +82,9 @@ def run_job(cfg: DictConfig) -> None:
 def check_job(cfg: DictConfig) -> None:
     """One job of ``nnaug-check``: validation and design checks (``checks.json``), nothing simulated; a
     configuration with a section ``tune`` (``--config-name tune``) is validated as ``nnaug-tune`` validates it."""
-    from nnaug.run import pipeline
-    from nnaug.tune.problem import Problem
+    with libraries_loading():
+        from nnaug.run import pipeline
+        from nnaug.tune.problem import Problem
 
     record = _record(cfg)
     with record:
@@ -93,7 +97,8 @@ def check_job(cfg: DictConfig) -> None:
 def tune_job(cfg: DictConfig) -> float | None:
     """One job of ``nnaug-tune``: the tuning of ``cfg`` into its run directory (:func:`nnaug.tune.app.run`).
     Returns the tuned cost on the true loop (what a sweeper, e.g. Optuna's, minimises), None if refused."""
-    from nnaug.tune import app
+    with libraries_loading():
+        from nnaug.tune import app
 
     record = _record(cfg)
     result = None
@@ -177,13 +182,13 @@ def _command(fn, program: str, config_name: str = "config") -> None:
     with _full_errors():
         try:
             hydra.main(version_base="1.3", config_path=config_dir(), config_name=config_name)(job)()
+            code = max((status.exit_status(s) for s in job.statuses()), default=0)
         except KeyboardInterrupt:
-            sys.exit(status.EXIT_STATUS["interrupted"])
+            code = status.EXIT_STATUS["interrupted"]
         except Exception as err:  # noqa: BLE001  Hydra's refusals and environment errors: one line
             message, code = hydra_error(err, config_name)
             _say(program, message)
-            sys.exit(code)
-    sys.exit(max((status.exit_status(s) for s in job.statuses()), default=0))
+    exit_now(code)
 
 
 @contextlib.contextmanager
