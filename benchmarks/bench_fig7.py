@@ -7,9 +7,11 @@ sample, measured as the whole command with a run of one sample and no outputs bu
 configuration, validation, design checks, building and loading the loop); the first run
 (``fig7_first_run``) is the whole command with an empty kernel cache, the native kernel's compilation included;
 the import floor (``import_floor``) is a fresh interpreter importing only the libraries a run needs before its first
-sample (torch, python-control, Hydra), the least any such command can take. ``refusal`` is the whole command of
-answers that come before any run (Hydra's refusal of an unknown key, ``--help``) and of nnaug's refusal of a value;
-``figure`` the drawing and encoding of each of the run's two figures on fig7's trajectory, in this process.
+sample (torch, python-control, Hydra), the least any such command can take (``import_floor_paused``: the same with
+the garbage collector paused and nothing collected at the exit, as nnaug's commands load them). ``refusal`` is
+the whole command of answers that come before any run (Hydra's refusal of an unknown key, ``--help``) and of
+nnaug's refusal of a value; ``figure`` the drawing and encoding of each of the run's two figures on fig7's
+trajectory, in this process.
 """
 
 import argparse
@@ -77,16 +79,18 @@ def figure_walls(repeat: int) -> dict[str, list[float]]:
     return walls
 
 
-#: the libraries a run imports before its first sample, whatever nnaug does: the floor of its start-up
+#: the libraries a run imports before its first sample, whatever nnaug does: the floor of its start-up; plainly,
+#: and as nnaug's commands load them (the collector paused, and nothing collected at the exit: nnaug.run.process)
 FLOOR = "import torch, control, hydra"
+FLOORS = {"import_floor": FLOOR, "import_floor_paused": f"import gc; gc.disable(); {FLOOR}; gc.freeze()"}
 
 
-def import_walls(repeat: int) -> list[float]:
-    """Wall times of a fresh interpreter importing :data:`FLOOR`."""
+def import_walls(code: str, repeat: int) -> list[float]:
+    """Wall times of a fresh interpreter running ``code``."""
     walls = []
     for _ in range(repeat):
         start = time.perf_counter()
-        subprocess.run([sys.executable, "-c", FLOOR], check=True)
+        subprocess.run([sys.executable, "-c", code], check=True)
         walls.append(time.perf_counter() - start)
     return walls
 
@@ -125,9 +129,10 @@ def main() -> None:
         for name, walls in figure_walls(args.repeat).items():
             print(json.dumps({"bench": "figure", "figure": name, "s_median": statistics.median(walls),
                               "s_min": min(walls)}))
-        walls = import_walls(args.repeat)
-        print(json.dumps({"bench": "import_floor", "command": f"python -c '{FLOOR}'",
-                          "wall_s_median": statistics.median(walls), "wall_s_min": min(walls)}))
+        for bench, code in FLOORS.items():
+            walls = import_walls(code, args.repeat)
+            print(json.dumps({"bench": bench, "command": f"python -c '{code}'",
+                              "wall_s_median": statistics.median(walls), "wall_s_min": min(walls)}))
 
 
 if __name__ == "__main__":
