@@ -8,7 +8,7 @@ configuration, validation, design checks, building and loading the loop); the fi
 (``fig7_first_run``) is the whole command with an empty kernel cache, the native kernel's compilation included;
 the import floor (``import_floor``) is a fresh interpreter importing only the libraries a run needs before its first
 sample (torch, python-control, Hydra), the least any such command can take (``import_floor_paused``: the same with
-the garbage collector paused and nothing collected at the exit, as nnaug's commands load them). ``refusal`` is
+the garbage collector paused and what they loaded frozen, as nnaug's commands load them). ``refusal`` is
 the whole command of answers that come before any run (Hydra's refusal of an unknown key, ``--help``) and of
 nnaug's refusal of a value; ``figure`` the drawing and encoding of each of the run's two figures on fig7's
 trajectory, in this process.
@@ -80,7 +80,7 @@ def figure_walls(repeat: int) -> dict[str, list[float]]:
 
 
 #: the libraries a run imports before its first sample, whatever nnaug does: the floor of its start-up; plainly,
-#: and as nnaug's commands load them (the collector paused, and nothing collected at the exit: nnaug.run.process)
+#: and as nnaug's commands load them (the collector paused, what they loaded frozen: nnaug.run.process)
 FLOOR = "import torch, control, hydra"
 FLOORS = {"import_floor": FLOOR, "import_floor_paused": f"import gc; gc.disable(); {FLOOR}; gc.freeze()"}
 

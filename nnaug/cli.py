@@ -7,8 +7,8 @@ of its jobs', read back from there (a sweep's from its ``summary.csv``). A refus
 is one line on stderr.
 
 The run's own modules (torch, python-control) are imported when a job starts, so that Hydra's refusals, ``--help``
-and ``--cfg`` take a second, not the seconds those imports take; they load, and the command exits, without the
-garbage collector walking through them (:mod:`nnaug.run.process`).
+and ``--cfg`` take a second, not the seconds those imports take; they load with the garbage collector paused, and are
+frozen out of its later collections (:mod:`nnaug.run.process`).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from nnaug.run import status
 from nnaug.run.config import config_dir, register_resolvers, resolve
-from nnaug.run.process import exit_now, libraries_loading
+from nnaug.run.process import libraries_loading
 from nnaug.run.sweep import summary_rows
 
 __all__ = ["main", "check", "tune"]
@@ -182,13 +182,13 @@ def _command(fn, program: str, config_name: str = "config") -> None:
     with _full_errors():
         try:
             hydra.main(version_base="1.3", config_path=config_dir(), config_name=config_name)(job)()
-            code = max((status.exit_status(s) for s in job.statuses()), default=0)
         except KeyboardInterrupt:
-            code = status.EXIT_STATUS["interrupted"]
+            sys.exit(status.EXIT_STATUS["interrupted"])
         except Exception as err:  # noqa: BLE001  Hydra's refusals and environment errors: one line
             message, code = hydra_error(err, config_name)
             _say(program, message)
-    exit_now(code)
+            sys.exit(code)
+    sys.exit(max((status.exit_status(s) for s in job.statuses()), default=0))
 
 
 @contextlib.contextmanager

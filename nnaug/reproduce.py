@@ -33,7 +33,6 @@ from nnaug.claims import CLAIMS, EXPERIMENTS, Claim, Experiment
 from nnaug.metrics import fmt, in_unit, lookup, unit
 from nnaug.run import pipeline, status
 from nnaug.run.config import config_dir, register_resolvers
-from nnaug.run.process import exit_now
 from nnaug.run.results import summary_line
 
 __all__ = ["reproduce", "render", "main"]
@@ -263,14 +262,14 @@ def main(argv=None) -> None:
             parser.error(f"{folder}: exists and is not a folder")
     experiments = [e for e in EXPERIMENTS if not only or e.name in only]
     if args.check:
-        exit_now(check([e for e in experiments if available(e)], overrides))
+        sys.exit(check([e for e in experiments if available(e)], overrides))
     claims = [c for c in CLAIMS if set(c.experiments) <= {e.name for e in experiments}]
     try:
         _, code = reproduce(args.out, args.runs or args.out / "runs", overrides, experiments, claims)
     except OSError as err:
         print(f"nnaug-reproduce: {status.describe_os_error(err)}", file=sys.stderr)
         code = status.EXIT_STATUS["failed"]
-    exit_now(code)
+    sys.exit(code)
 
 
 if __name__ == "__main__":

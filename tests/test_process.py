@@ -1,15 +1,14 @@
 """The console scripts' process (nnaug.run.process): the run's libraries loaded with the garbage collector paused
-and frozen after, an exit that collects nothing, and nothing of a run lost by either."""
+and frozen after, and nothing of a run lost by it."""
 
 import gc
 import json
 import subprocess
 import sys
 
-import pytest
 import torch  # noqa: F401  loaded, as in a sweep's later jobs
 
-from nnaug.run.process import exit_now, libraries_loading
+from nnaug.run.process import libraries_loading
 
 from helpers import DEADLINE, console_script
 
@@ -61,16 +60,6 @@ def test_a_later_job_pauses_and_freezes_nothing():
         assert not gc.isenabled() and gc.get_freeze_count() == before
     finally:
         gc.enable()
-
-
-def test_exit_now_exits_with_the_code_and_freezes_what_is_alive():
-    try:
-        with pytest.raises(SystemExit) as exited:
-            exit_now(3)
-        assert exited.value.code == 3
-        assert gc.get_freeze_count() > 0
-    finally:
-        gc.unfreeze()
 
 
 def test_a_real_command_loses_nothing_at_its_exit(tmp_path):
