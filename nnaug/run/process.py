@@ -2,9 +2,9 @@
 way.
 
 Module objects are never garbage, yet each full collection walks every object loaded so far. With torch and
-python-control that is millions of objects: the five full collections made while they load took 0.45 s of a
-``nnaug experiment=fig7`` command on the AMD EPYC, and the interpreter's collections as it exits 0.6-1.0 s;
-frozen (:func:`gc.freeze`), they are in neither.
+python-control that is millions of objects: on the AMD EPYC the four full collections made while they load took
+0.37-0.51 s, and the interpreter's end 0.78-1.04 s; frozen (:func:`gc.freeze`), none is made and the end takes
+0.16-0.24 s (``benchmarks/bench_fig7.py``, its ``import_floor`` and ``import_floor_paused`` lines).
 """
 
 from __future__ import annotations
